@@ -41,15 +41,31 @@ class TestGeometry:
             columns = np.arange(pair["disp"].shape[1], dtype=np.float32)[None, :] - pair["disp"]
             warped = _sample_at(pair["right_clean"], columns)
             error = np.abs(warped - pair["left_clean"]).max(-1)[pair["nocc"]]
-            # Only texture interpolation differs (textures are band-limited).
-            assert error.mean() < 2e-3 and np.percentile(error, 99) < 0.02 and error.max() < 0.1
+            # Only texture interpolation differs. Textures carry pixel-scale grain and are shown
+            # at up to 1.6 texels per pixel, so each view's resampling aliases a little
+            # differently: measured mean 1.6e-3..5.5e-3, 99th percentile <= 0.028 on these seeds,
+            # far below the photometric differences between the views (gains of +-20 %).
+            assert error.mean() < 8e-3 and np.percentile(error, 99) < 0.04 and error.max() < 0.15
+
+    def test_the_background_has_detail_to_match(self, generator):
+        # The background is most of the pixels: a 1 px error there must show in the images. A
+        # first training run on scenes whose backgrounds were mostly smooth (median 0.0075 on
+        # these seeds) learned the disparity prior instead of matching.
+        detail = []
+        for seed in range(8):
+            pair = generator.generate(seed)
+            background = pair["nocc"] & (pair["layer"] == 0)
+            columns = np.arange(pair["disp"].shape[1], dtype=np.float32)[None, :] - pair["disp"] - 1.0
+            warped = _sample_at(pair["right_clean"], columns)
+            detail.append(np.abs(warped - pair["left_clean"]).mean(-1)[background].mean())
+        assert np.median(detail) > 0.012, detail
 
     def test_left_image_warped_by_right_ground_truth_reproduces_right(self, pairs):
         for pair in pairs:
             columns = np.arange(pair["disp"].shape[1], dtype=np.float32)[None, :] + pair["disp_right"]
             warped = _sample_at(pair["left_clean"], columns)
             error = np.abs(warped - pair["right_clean"]).max(-1)[pair["nocc_right"]]
-            assert error.mean() < 2e-3 and np.percentile(error, 99) < 0.02
+            assert error.mean() < 8e-3 and np.percentile(error, 99) < 0.04  # as for the left view
 
     def test_right_ground_truth_at_the_match_equals_left_ground_truth(self, pairs):
         # Exact: both neighbours of the match lie on the same plane, which is linear in x'.

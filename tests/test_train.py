@@ -153,6 +153,18 @@ class TestTrain:
         after = evaluate_model(LTNet.load(trained / "final.pt"), dataset).mean["epe"]
         assert after < 0.8 * before
 
+    def test_bf16_training_follows_fp32(self, data, trained, tmp_path):
+        code = run_cli(["train", *tiny(data), "--steps", "4", "--out", tmp_path, "--log-every", "1", "--precision", "bf16"])
+        assert code == 0
+        fp32, bf16 = log_rows(trained / "log.csv"), log_rows(tmp_path / "log.csv")
+        # Same initialisation and batches: the losses differ by bfloat16 rounding only (measured
+        # within 3 % at every step), and they do differ (the forward pass ran under autocast).
+        # Weights after 4 Adam steps are not compared: Adam's early steps amplify rounding.
+        for a, b in zip(fp32, bf16):
+            loss_fp32, loss_bf16 = float(a["loss"]), float(b["loss"])
+            assert loss_bf16 != loss_fp32 and abs(loss_bf16 - loss_fp32) < 0.1 * loss_fp32
+        assert float(bf16[-1]["loss"]) < float(bf16[0]["loss"])
+
     def test_resume_from_a_snapshot_reproduces_the_run(self, data, trained, tmp_path):
         (tmp_path / "step_00000002.pt").write_bytes((trained / "step_00000002.pt").read_bytes())
         code = run_cli(["train", *tiny(data), "--steps", "4", "--out", tmp_path, "--log-every", "1", "--resume"])
@@ -340,6 +352,10 @@ class TestConfig:
         assert (config.steps, config.batch_size, config.crop, config.dataset_args) == (3, 4, (64, 128), {"natural_prob": 0.0})
         distill = make_distill_config(toml)
         assert distill.stage2_lr == 2e-4 and distill.stage_length(1) == {"steps": None, "epochs": 300}
+
+    def test_bad_precision_is_named(self):
+        with pytest.raises(ValueError, match="--precision must be one of"):
+            make_config(overrides={"dataset": "synthetic", "steps": 1, "precision": "fp16"})
 
     def test_unknown_option_is_named(self, tmp_path):
         toml = tmp_path / "bad.toml"

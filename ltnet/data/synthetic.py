@@ -278,26 +278,41 @@ def _texture_natural(rng: np.random.Generator, size: int, pool: Sequence[np.ndar
 _PROCEDURAL = (
     _texture_noise, _texture_stripes, _texture_checker, _texture_flat, _texture_water, _texture_foliage,
 )
-_PROCEDURAL_WEIGHTS = np.array([0.3, 0.15, 0.08, 0.15, 0.16, 0.16])
+# Flat textures are rare and never the background: a first training run on scenes whose
+# background (most of the pixels) was often near-uniform learned the disparity prior, not matching.
+_PROCEDURAL_WEIGHTS = np.array([0.3, 0.15, 0.08, 0.06, 0.16, 0.16])
 _PROCEDURAL_P = _PROCEDURAL_WEIGHTS / _PROCEDURAL_WEIGHTS.sum()
+_BACKGROUND_P = np.where(np.arange(len(_PROCEDURAL)) == 3, 0.0, _PROCEDURAL_WEIGHTS)
+_BACKGROUND_P = _BACKGROUND_P / _BACKGROUND_P.sum()
 _MIN_TEXTURE = 32
+# Probability and amplitude range of the fine grain added to a non-flat texture: real surfaces
+# have detail at the pixel scale, which is what matching locks onto.
+_GRAIN_PROB = 0.7
+_GRAIN_AMPLITUDE = (0.05, 0.25)  # before the band-limiting blur, which divides it by about 3
 
 
 def _texture(
-    rng: np.random.Generator, extent: float, natural_prob: float, pool: Sequence[np.ndarray]
+    rng: np.random.Generator, extent: float, natural_prob: float, pool: Sequence[np.ndarray],
+    background: bool = False,
 ) -> np.ndarray:
     """A random texture with at least ``extent`` texels a side (up to TEXTURE_SIZE; beyond that it
-    is mirrored)."""
+    is mirrored); a ``background`` one is never flat."""
     size = _MIN_TEXTURE
     while size < min(extent, TEXTURE_SIZE):
         size *= 2
+    flat = False
     if pool and rng.random() < natural_prob:
         texture = _texture_natural(rng, size, pool)
     else:
-        texture = _PROCEDURAL[int(rng.choice(len(_PROCEDURAL), p=_PROCEDURAL_P))](rng, size)
+        kind = int(rng.choice(len(_PROCEDURAL), p=_BACKGROUND_P if background else _PROCEDURAL_P))
+        texture = _PROCEDURAL[kind](rng, size)
+        flat = _PROCEDURAL[kind] is _texture_flat
     # Contrast change around the mean: some surfaces are faint, some strong.
     mean = texture.reshape(-1, 3).mean(0)
-    texture = mean + np.float32(rng.uniform(0.4, 1.2)) * (texture - mean)
+    texture = mean + np.float32(rng.uniform(0.6, 1.4)) * (texture - mean)
+    if not flat and rng.random() < _GRAIN_PROB:
+        grain = rng.standard_normal((size, size, 1), dtype=np.float32)
+        texture = texture + np.float32(rng.uniform(*_GRAIN_AMPLITUDE)) * grain
     texture = cv2.GaussianBlur(texture.astype(np.float32, copy=False), (0, 0), _TEXTURE_SIGMA)
     return np.clip(texture, 0.0, 1.0, out=texture)
 
@@ -474,19 +489,19 @@ class SyntheticStereo:
         self.textures = tuple(np.ascontiguousarray(t, dtype=np.float32) for t in pool)
 
     def _layer_texture(
-        self, rng: np.random.Generator, bbox: tuple[int, int, int, int]
+        self, rng: np.random.Generator, bbox: tuple[int, int, int, int], background: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
         """A texture for the layer and the affine map from left-view (x, y, 1) to its texels
-        (a rotation, 0.35..1 texels per pixel, a little anisotropy), centred on the bbox."""
+        (a rotation, 0.6..1.6 texels per pixel, a little anisotropy), centred on the bbox."""
         bx, by, bw, bh = bbox
         theta = rng.uniform(0, 2 * np.pi)
-        scale = rng.uniform(0.35, 1.0)
+        scale = rng.uniform(0.6, 1.6)
         aspect = rng.uniform(0.8, 1.25)
         R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
         A = R @ np.diag([scale * aspect, scale / aspect])
         # Texels the bbox covers along its diagonal, whatever the rotation.
         extent = np.hypot(bw, bh) * scale * max(aspect, 1 / aspect)
-        texture = _texture(rng, extent, self.config.natural_prob, self.textures)
+        texture = _texture(rng, extent, self.config.natural_prob, self.textures, background)
         size = texture.shape[0]
         centre = np.array([bx + bw / 2, by + bh / 2])
         offset = rng.uniform(0, size, 2) - A @ centre
@@ -532,7 +547,7 @@ class SyntheticStereo:
         full = np.ones((H, Wc), np.uint8)
         bbox = (0, 0, Wc, H)
         plane = self._plane(rng, bbox, bg_low, bg_high, cfg.background_slope)
-        texture, texture_map = self._layer_texture(rng, bbox)
+        texture, texture_map = self._layer_texture(rng, bbox, background=True)
         _render_layer(views, 0, full, bbox, plane, texture, texture_map, W)
 
         mask = np.zeros((H, Wc), np.uint8)

@@ -152,6 +152,8 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--threads", type=int, metavar="N", help="torch threads per process (default: torch's)")
     run.add_argument("--seed", type=int, help="seed of initialisation, data order and augmentation (default: 0)")
     run.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: auto (CUDA when available)")
+    run.add_argument("--precision", choices=("fp32", "bf16"),
+                     help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32 (default: fp32)")
     run.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     run.add_argument("--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)")
 

@@ -64,6 +64,7 @@ SCHEDULES: dict[str, dict[str, Any]] = {
 
 WARP_ROUNDINGS = ("nearest", "floor")
 DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -112,6 +113,9 @@ class TrainConfig:
         threads: torch intra-op threads (None: torch's default).
         seed: seeds the initialisation, the data order and the augmentations.
         device: "auto" (CUDA when available), "cpu" or "cuda".
+        precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the losses,
+            the disparity regressions and the optimiser stay float32); about 1.5x faster on CPUs
+            with AVX-512 BF16 / AMX, measured 1.98 vs 3.08 s per step at 2x192x384.
         progress: show the tqdm bar.
         tensorboard: also log to TensorBoard (``out/tensorboard``) when it is installed.
     """
@@ -156,6 +160,7 @@ class TrainConfig:
     threads: int | None = None
     seed: int = 0
     device: str = "auto"
+    precision: str = "fp32"
     progress: bool = True
     tensorboard: bool = False
 
@@ -206,6 +211,8 @@ class TrainConfig:
             raise ValueError(f"--warp-rounding must be one of {WARP_ROUNDINGS}, got {self.warp_rounding!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"--precision must be one of {PRECISIONS}, got {self.precision!r}")
         for name in ("steps", "epochs", "batch_size", "checkpoint_every", "log_every", "threads", "val_limit", "synthetic_length"):
             value = getattr(self, name)
             if value is not None and value < 1:

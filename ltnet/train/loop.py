@@ -721,8 +721,9 @@ class Trainer:
         left = batch["left"].to(device, non_blocking=True)
         right = batch["right"].to(device, non_blocking=True)
         targets = {k: batch[k].to(device, non_blocking=True) for k in _LOSS_KEYS if k in batch}
-        outputs = self.network(left, right)
-        loss, parts = self.loss_fn(outputs, targets)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"):
+            outputs = self.network(left, right)
+        loss, parts = self.loss_fn([o.float() for o in outputs], targets)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         params = [p for p in self.model.parameters() if p.grad is not None]
