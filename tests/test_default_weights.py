@@ -59,3 +59,16 @@ def test_score_on_the_motorcycle_pair_as_recorded_and_far_better_than_chance(met
     epe = disparity_metrics(disp, np.nan_to_num(gt), valid=valid)["epe"]
     assert epe < RANDOM_INIT_EPE / 2
     assert epe == pytest.approx(metadata["motorcycle_epe"], abs=0.05)
+
+
+def test_bf16_inference_stays_within_0_05_px_epe_of_fp32():
+    # Issue 5's goal for the shipped weights (the disparity regression stays float32 under bf16).
+    left, right, gt = load_demo_pair()
+    valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
+    epe = {}
+    for precision in ("fp32", "bf16"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PreliminaryWeightsWarning)
+            disp = StereoMatcher(max_disp=192, precision=precision).compute(left, right)
+        epe[precision] = disparity_metrics(disp, np.nan_to_num(gt), valid=valid)["epe"]
+    assert abs(epe["bf16"] - epe["fp32"]) < 0.05, epe
