@@ -64,3 +64,21 @@ def restore_num_threads():
     before = torch.get_num_threads()
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def default_weights_caveat():
+    """command -> the one warning line the CLI prints about the shipped weights, or None when they
+    are plain trained weights (no caveat)."""
+    import ltnet.inference
+    from ltnet.model.checkpoint import read_checkpoint
+
+    def caveat(command: str) -> str | None:
+        if not ltnet.inference.default_weights_available():
+            return f"ltnet {command}: warning: no trained default weights are shipped yet"
+        _, metadata = read_checkpoint(str(ltnet.inference._default_weights()))
+        if metadata.get("preliminary"):
+            return f"ltnet {command}: warning: the shipped default weights are preliminary"
+        return None
+
+    return caveat

@@ -156,7 +156,7 @@ class TestPredictPair:
         assert main(["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--max-disp", "32"]) == 0
         assert (tmp_path / "d.png").is_file()
 
-    def test_real_model_end_to_end(self, tmp_path, capsys):
+    def test_real_model_end_to_end(self, tmp_path, capsys, default_weights_caveat):
         left, right = write_pair(tmp_path)
         out = tmp_path / "d.png"
         code = main(
@@ -169,10 +169,13 @@ class TestPredictPair:
         disp = np.load(tmp_path / "d.npy")
         assert disp.shape == (H, W) and np.isfinite(disp).all()
         err = capsys.readouterr().err
-        # The default weights' caveat (preliminary weights, or none shipped) is one warning line.
-        assert "ltnet predict: warning: the shipped default weights are preliminary" in err or (
-            "ltnet predict: warning: no trained default weights are shipped yet" in err
-        )
+        # The default weights' caveat (preliminary weights, or none shipped) is one warning line;
+        # plain trained weights print none.
+        caveat = default_weights_caveat("predict")
+        if caveat is None:
+            assert "warning:" not in err
+        else:
+            assert caveat in err and err.count("warning:") == 1
         assert "Traceback" not in err and "UserWarning" not in err
 
 

@@ -141,7 +141,7 @@ class TestArguments:
 
 
 class TestCommand:
-    def test_export_passes_its_options_to_export_onnx(self, tmp_path, monkeypatch, capsys):
+    def test_export_passes_its_options_to_export_onnx(self, tmp_path, monkeypatch, capsys, default_weights_caveat):
         calls = []
 
         def fake_export(model, path, height, width, opset):
@@ -158,10 +158,13 @@ class TestCommand:
         assert (path, height, width, opset) == (out, 64, 128, ltnet.export.DEFAULT_OPSET)
         captured = capsys.readouterr()
         assert f"wrote {out}" in captured.out and "(B, 3, 64, 128)" in captured.out
-        # The default weights' caveat (preliminary, or none shipped) reaches the user as one line.
-        assert "ltnet export: warning: the shipped default weights are preliminary" in captured.err or (
-            "ltnet export: warning: no trained default weights" in captured.err
-        )
+        # The default weights' caveat (preliminary weights, or none shipped) is one warning line;
+        # plain trained weights print none.
+        caveat = default_weights_caveat("export")
+        if caveat is None:
+            assert "warning:" not in captured.err
+        else:
+            assert caveat in captured.err and captured.err.count("warning:") == 1
 
     def test_bad_size_exits_2_naming_it(self, tmp_path, capsys):
         code = main(["export", "--onnx", str(tmp_path / "m.onnx"), "--height", "100", "--max-disp", "32"])
