@@ -282,7 +282,7 @@ _PROCEDURAL = (
 # background (most of the pixels) was often near-uniform learned the disparity prior, not matching.
 _PROCEDURAL_WEIGHTS = np.array([0.3, 0.15, 0.08, 0.06, 0.16, 0.16])
 _PROCEDURAL_P = _PROCEDURAL_WEIGHTS / _PROCEDURAL_WEIGHTS.sum()
-_BACKGROUND_P = np.where(np.arange(len(_PROCEDURAL)) == 3, 0.0, _PROCEDURAL_WEIGHTS)
+_BACKGROUND_P = np.where([maker is _texture_flat for maker in _PROCEDURAL], 0.0, _PROCEDURAL_WEIGHTS)
 _BACKGROUND_P = _BACKGROUND_P / _BACKGROUND_P.sum()
 _MIN_TEXTURE = 32
 # Probability and amplitude range of the fine grain added to a non-flat texture: real surfaces
