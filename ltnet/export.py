@@ -34,6 +34,7 @@ from typing import Iterator, Union
 import torch
 import torch.nn as nn
 
+from .model.constants import SIZE_MULTIPLE
 from .model.optimize import optimize_for_inference
 
 __all__ = ["DEFAULT_OPSET", "MIN_OPSET", "INPUT_NAMES", "OUTPUT_NAMES", "export_onnx"]
@@ -43,8 +44,6 @@ MIN_OPSET = 18
 DEFAULT_OPSET = 18
 INPUT_NAMES = ("left", "right")
 OUTPUT_NAMES = ("disparity",)
-# The network's constraints on the input (see ltnet.model.ltnet).
-SIZE_MULTIPLE = 32
 # Batch of the example inputs: torch.export specialises a dimension whose example size is 1.
 EXAMPLE_BATCH = 2
 _EXAMPLE_SEED = 0

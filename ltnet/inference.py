@@ -14,18 +14,32 @@ Example:
 from __future__ import annotations
 
 import contextlib
-import importlib.resources
 import os
 import platform
 import threading
-import warnings
-from collections.abc import Iterator, Mapping
-from typing import Any, Union
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn as nn
 from torch.nn.modules.conv import _ConvNd
+
+from .model.constants import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    PRECISIONS,
+    check_max_disp,
+    padded_size,
+    replicate_border_,
+)
+from .model.loading import (
+    NoDefaultWeightsWarning,
+    PreliminaryWeightsWarning,
+    WeightsLike,
+    default_weights_available,
+    load_model,
+)
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -41,21 +55,6 @@ __all__ = [
     "runtime_info",
 ]
 
-# The backbone was trained on ImageNet-normalised RGB (torchvision's constants).
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-# The backbone goes down to 1/32 and the hourglass halves max_disp / 4 three times.
-SIZE_MULTIPLE = 32
-DISP_MULTIPLE = 32
-PRECISIONS = ("fp32", "bf16")
-# Packaged default weights (an LTNet.save checkpoint), looked up inside the installed package.
-DEFAULT_WEIGHTS_PACKAGE = "ltnet"
-DEFAULT_WEIGHTS_RESOURCE = ("weights", "ltnet_default.pt")
-# Seed of the random initialisation used while no default weights are shipped: repeatable runs.
-RANDOM_INIT_SEED = 0
-NO_DEFAULT_WEIGHTS_MESSAGE = (
-    "no trained default weights are shipped yet; using random weights — disparities are meaningless"
-)
 _UINT8_MAX = 255.0
 _UINT16_MAX = 65535.0
 _ACCEPTED_DTYPES = "uint8, uint16, or float16/32/64 in [0, 1]"
@@ -66,127 +65,6 @@ _CPU_FLAGS = (
     "avx2", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16", "avx512_fp16",
     "amx_tile", "amx_bf16", "amx_int8", "amx_fp16",
 )
-
-WeightsLike = Union[str, os.PathLike, Mapping[str, Any], None]
-
-
-class NoDefaultWeightsWarning(UserWarning):
-    """No trained weights are packaged: the model is randomly initialised (filter it by class)."""
-
-
-class PreliminaryWeightsWarning(UserWarning):
-    """The packaged default weights are marked preliminary: far from the accuracy they should have
-    (their metadata says how far); pass weights of your own for real work."""
-
-
-# ------------------------------------------------------------------------------------ weights
-
-
-def _default_weights():
-    resource = importlib.resources.files(DEFAULT_WEIGHTS_PACKAGE)
-    for part in DEFAULT_WEIGHTS_RESOURCE:  # one part per joinpath: Python 3.10 takes only one
-        resource = resource.joinpath(part)
-    return resource
-
-
-def default_weights_available() -> bool:
-    """Whether the package ships trained default weights (``ltnet/weights/ltnet_default.pt``)."""
-    return _default_weights().is_file()
-
-
-def _check_max_disp(fn: str, max_disp: Any) -> int:
-    if isinstance(max_disp, bool) or not isinstance(max_disp, (int, np.integer)):
-        raise TypeError(f"{fn}: max_disp must be an int, got {type(max_disp).__name__}")
-    if max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
-        raise ValueError(
-            f"{fn}: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp}"
-        )
-    return int(max_disp)
-
-
-def load_model(weights: WeightsLike = None, *, max_disp: int = 192) -> nn.Module:
-    """Build an LTNet in eval mode from any checkpoint kind, recognised by its content.
-
-    Args:
-        weights: one of
-            - a path to, or the loaded dict of, an ltnet checkpoint (``LTNet.save``: a
-              ``state_dict`` with ``metadata``; its warp rounding is kept);
-            - a published LTNet checkpoint: a bare state_dict or one under ``"model"`` /
-              ``"state_dict"``, keys optionally prefixed ``module.``; loaded with
-              ``LTNet.from_official`` (``warp_rounding="floor"``, as it was trained);
-            - None: the packaged default weights, or, while none are shipped, a seeded random
-              initialisation with a :class:`NoDefaultWeightsWarning`.
-        max_disp: disparity search range in pixels, a positive multiple of 32. The weights do
-            not depend on it (the 3-D convolutions slide over disparity), so it may differ from
-            the value a checkpoint was trained with. Default: 192.
-
-    Returns:
-        the LTNet, in eval mode, on the CPU.
-
-    Raises:
-        FileNotFoundError: ``weights`` is a path that does not exist.
-        ValueError: ``weights`` is not a checkpoint of a known kind, or ``max_disp`` is invalid.
-        KeyError: the state_dict does not fit LTNet (keys named in the message).
-    """
-    from .model import LTNet
-    from .model import checkpoint as ckpt
-
-    max_disp = _check_max_disp("load_model", max_disp)
-    if weights is None:
-        resource = _default_weights()
-        if not resource.is_file():
-            warnings.warn(NO_DEFAULT_WEIGHTS_MESSAGE, NoDefaultWeightsWarning, stacklevel=3)
-            # fork_rng: seed the init without touching the caller's random stream.
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(RANDOM_INIT_SEED)
-                model = LTNet(max_disp=max_disp)
-            return model.eval()
-        with importlib.resources.as_file(resource) as path:
-            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-        model = load_model(checkpoint, max_disp=max_disp)
-        metadata = checkpoint.get("metadata", {})
-        if metadata.get("preliminary"):
-            warnings.warn(
-                f"the shipped default weights are preliminary: {metadata.get('note', '')}",
-                PreliminaryWeightsWarning,
-                stacklevel=3,
-            )
-        return model
-
-    if isinstance(weights, (str, os.PathLike)):
-        if not os.path.isfile(weights):
-            raise FileNotFoundError(f"load_model: weights file not found: {os.fspath(weights)}")
-        try:
-            source = torch.load(weights, map_location="cpu", weights_only=True)
-        except Exception as error:  # torch raises several kinds for a file that is no checkpoint
-            raise ValueError(
-                f"load_model: cannot read weights file {os.fspath(weights)}: "
-                f"{str(error).splitlines()[0]}"
-            ) from None
-        where = os.fspath(weights)
-    elif isinstance(weights, Mapping):
-        source, where = weights, "the weights dict"
-    else:
-        raise TypeError(
-            f"load_model: weights must be a path, a state_dict / checkpoint dict or None, got "
-            f"{type(weights).__name__}"
-        )
-    try:
-        state_dict, metadata = ckpt.read_checkpoint(source)
-    except TypeError:
-        keys = list(source)[:8] if isinstance(source, Mapping) else type(source).__name__
-        raise ValueError(
-            f"load_model: {where} is not an LTNet checkpoint: expected an ltnet checkpoint "
-            "(LTNet.save: 'state_dict' and 'metadata') or a published state_dict (optionally under "
-            f"'model' or 'state_dict'), got {keys}"
-        ) from None
-    if "max_disp" in metadata:  # ours: LTNet.save writes it
-        model = LTNet(max_disp=max_disp, warp_rounding=str(metadata.get("warp_rounding", "nearest")))
-        ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"load_model ({where})")
-        model.load_state_dict(state_dict)
-    else:
-        model = LTNet.from_official(state_dict, max_disp=max_disp, warp_rounding="floor")
-    return model.eval()
 
 
 # ------------------------------------------------------------------------------------- inputs
@@ -235,13 +113,7 @@ def _fill_network_input(buffer: torch.Tensor, rgb: np.ndarray) -> None:
     inner = buffer[0, :, :height, :width]
     inner.copy_(torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1))
     inner.sub_(torch.tensor(IMAGENET_MEAN).view(3, 1, 1)).div_(torch.tensor(IMAGENET_STD).view(3, 1, 1))
-    # Replicate padding, as F.pad(mode="replicate"): columns first, then full rows (corners too).
-    buffer[0, :, :height, width:] = buffer[0, :, :height, width - 1 : width]
-    buffer[0, :, height:, :] = buffer[0, :, height - 1 : height, :]
-
-
-def _round_up(value: int, multiple: int) -> int:
-    return -(-value // multiple) * multiple
+    replicate_border_(buffer, height, width)
 
 
 # ------------------------------------------------------------------------------------ matcher
@@ -300,7 +172,7 @@ class StereoMatcher:
         threads: int | None = None,
         optimize: bool = True,
     ) -> None:
-        max_disp = _check_max_disp("StereoMatcher", max_disp)
+        max_disp = check_max_disp("StereoMatcher", max_disp)
         self._set_options(precision, threads, optimize)
         self.trained = weights is not None or default_weights_available()
         self.model = load_model(weights, max_disp=max_disp)
@@ -334,7 +206,7 @@ class StereoMatcher:
             if max_disp is None:
                 raise ValueError("StereoMatcher.from_model: model has no max_disp; pass max_disp")
         matcher = cls.__new__(cls)
-        matcher.max_disp = _check_max_disp("StereoMatcher.from_model", max_disp)
+        matcher.max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
         matcher._set_options(precision, threads, optimize)
         matcher.trained = True
         matcher.model = model.eval()
@@ -408,10 +280,7 @@ class StereoMatcher:
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """The network input size for an H x W pair: multiples of 32, and at least max_disp wide
         (the cost volume needs max_disp columns to shift over)."""
-        return (
-            _round_up(height, SIZE_MULTIPLE),
-            max(_round_up(width, SIZE_MULTIPLE), self.max_disp),
-        )
+        return padded_size(height, width, self.max_disp)
 
     @contextlib.contextmanager
     def _thread_scope(self) -> Iterator[None]:

@@ -70,13 +70,13 @@ def restore_num_threads():
 def default_weights_caveat():
     """command -> the one warning line the CLI prints about the shipped weights, or None when they
     are plain trained weights (no caveat)."""
-    import ltnet.inference
+    import ltnet.model.loading
     from ltnet.model.checkpoint import read_checkpoint
 
     def caveat(command: str) -> str | None:
-        if not ltnet.inference.default_weights_available():
+        if not ltnet.model.loading.default_weights_available():
             return f"ltnet {command}: warning: no trained default weights are shipped yet"
-        _, metadata = read_checkpoint(str(ltnet.inference._default_weights()))
+        _, metadata = read_checkpoint(str(ltnet.model.loading._default_weights()))
         if metadata.get("preliminary"):
             return f"ltnet {command}: warning: the shipped default weights are preliminary"
         return None

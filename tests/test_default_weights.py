@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-import ltnet.inference
+import ltnet.model.loading
 from ltnet.inference import (
     NoDefaultWeightsWarning,
     PreliminaryWeightsWarning,
@@ -31,7 +31,7 @@ RANDOM_INIT_EPE = 37.4
 @pytest.fixture(scope="module")
 def metadata() -> dict:
     assert default_weights_available(), "ltnet/weights/ltnet_default.pt is missing from the package"
-    _, meta = read_checkpoint(str(ltnet.inference._default_weights()))
+    _, meta = read_checkpoint(str(ltnet.model.loading._default_weights()))
     return meta
 
 

@@ -33,6 +33,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from ..model.constants import IMAGENET_MEAN, IMAGENET_STD, WARP_ROUNDINGS
+
 __all__ = [
     "IMAGENET_MEAN",
     "IMAGENET_STD",
@@ -54,8 +56,6 @@ __all__ = [
 
 Sample = dict[str, Any]
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 # Keys that hold (3, H, W) images; photometric transforms apply to "left"/"right" only.
 IMAGE_KEYS = ("left", "right", "left_clean", "right_clean")
 # ITU-R 601 luma, the grey that contrast and saturation blend with (as torchvision does).
@@ -140,10 +140,8 @@ class RightViewGroundTruth:
     """
 
     def __init__(self, rounding: str = "nearest") -> None:
-        if rounding not in ("nearest", "floor"):
-            raise ValueError(
-                f"RightViewGroundTruth: rounding must be 'nearest' or 'floor', got {rounding!r}"
-            )
+        if rounding not in WARP_ROUNDINGS:
+            raise ValueError(f"RightViewGroundTruth: rounding must be one of {WARP_ROUNDINGS}, got {rounding!r}")
         self.rounding = rounding
 
     def __call__(self, sample: Sample) -> Sample:

@@ -17,6 +17,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .checkpoint import load_file
 from .layers import BasicConv, Conv2x
 
 __all__ = [
@@ -266,7 +267,7 @@ def load_imagenet_weights(
         KeyError: a backbone tensor has no counterpart in ``source``, or shapes differ.
     """
     if isinstance(source, (str, os.PathLike)):
-        source = torch.load(source, map_location="cpu", weights_only=True)
+        source = load_file(source, "load_imagenet_weights")
     renamed, unused = imagenet_state_dict_to_backbone(source)
     own = {k: v for k, v in backbone.state_dict().items() if not k.startswith("deconv32_16.")}
     missing = sorted(set(own) - set(renamed))

@@ -15,6 +15,7 @@ import torch
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "load_file",
     "PathOrStateDict",
     "unwrap_state_dict",
     "read_checkpoint",
@@ -33,9 +34,32 @@ _NESTING_KEYS = ("state_dict", "model")
 PathOrStateDict = Union[str, os.PathLike, Mapping[str, Any]]
 
 
-def _load_file(path: Union[str, os.PathLike]) -> Mapping[str, Any]:
-    # weights_only: a checkpoint is data, never code to run.
-    return torch.load(path, map_location="cpu", weights_only=True)
+def load_file(path: Union[str, os.PathLike], what: str = "checkpoint") -> Any:
+    """``torch.load`` of a checkpoint file onto the CPU, as data only: the one place that opens
+    checkpoint files (ours, published, training states, ImageNet weights).
+
+    Args:
+        path: the file.
+        what: who asks (a function or a command-line option), for the messages.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: ``path`` is a folder, or not a file that ``torch.load`` reads.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{what}: weights file not found: {path}")
+    if os.path.isdir(path):
+        raise ValueError(f"{what}: {path} is a folder, expected a checkpoint file (.pt / .pth)")
+    try:
+        # weights_only: a checkpoint is data, never code to run.
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several kinds for a file that is no checkpoint
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(
+            f"{what}: cannot read weights file {path}: it is not a PyTorch checkpoint "
+            f"(torch.load: {reason})"
+        ) from None
 
 
 def unwrap_state_dict(obj: Mapping[str, Any]) -> dict[str, torch.Tensor]:
@@ -70,7 +94,7 @@ def read_checkpoint(source: PathOrStateDict) -> tuple[dict[str, torch.Tensor], d
     Returns:
         (state_dict, metadata); metadata is empty for published checkpoints.
     """
-    obj = _load_file(source) if isinstance(source, (str, os.PathLike)) else source
+    obj = load_file(source) if isinstance(source, (str, os.PathLike)) else source
     metadata = dict(obj.get("metadata", {})) if isinstance(obj, Mapping) else {}
     return unwrap_state_dict(obj), metadata
 

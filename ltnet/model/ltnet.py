@@ -28,21 +28,13 @@ from .cost_volume import (
     make_target_layers,
     make_volume_agg,
 )
+from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K, WARP_ROUNDINGS
 from .layers import UP_KERNEL, UP_PADDING, UP_STRIDE, BasicConv
 from .refinement import LeftRightRefinement, StereoDRNetRefinement
-from .upsampling import UPSAMPLE_FACTOR, context_upsample, make_spx, make_spx_2, make_spx_4
+from .upsampling import context_upsample, make_spx, make_spx_2, make_spx_4
 
 __all__ = ["LTNet", "TOP_K", "SIZE_MULTIPLE", "DISP_MULTIPLE", "WARP_ROUNDINGS"]
 
-# Top-k soft-argmin keeps the 2 best bins (paper, section "Disparity Regression").
-TOP_K = 2
-# The backbone goes down to 1/32: image sides must be multiples of 32.
-SIZE_MULTIPLE = 32
-# max_disp / 4 bins are halved three times by the hourglass: max_disp must be a multiple of 32.
-DISP_MULTIPLE = 32
-# The cost volume and the LRR work at 1/4 of the image resolution.
-COST_SCALE = UPSAMPLE_FACTOR
-WARP_ROUNDINGS = ("nearest", "floor")
 # Channels of the image stems: 1/2 and 1/4.
 STEM_2_CHANNELS, STEM_4_CHANNELS = 32, 48
 # Channels of the 1/4 feature: decoded backbone (48) + image stem (48).
@@ -278,7 +270,9 @@ class LTNet(nn.Module):
         warp_rounding: str = "floor",
         reference_ops: bool = False,
     ) -> "LTNet":
-        """Build an LTNet from a checkpoint of the published implementation.
+        """Build an LTNet from a checkpoint of the published implementation (through
+        :func:`ltnet.model.loading.load_model`); the model is returned in training mode, as a new
+        module is.
 
         The published model's max_disp is not stored in its state_dict: pass the value it was
         trained with. ``warp_rounding="floor"`` reproduces the published warp's truncation.
@@ -293,9 +287,16 @@ class LTNet(nn.Module):
         Raises:
             KeyError: keys missing, unexpected, or of other shapes (all named in the message).
         """
-        model = cls(max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops)
-        model.load_official_state_dict(state_dict_or_path)
-        return model
+        from .loading import load_model
+
+        return load_model(
+            state_dict_or_path,
+            max_disp=max_disp,
+            warp_rounding=warp_rounding,
+            reference_ops=reference_ops,
+            kind="published",
+            what="LTNet.from_official",
+        ).train()
 
     def metadata(self) -> dict[str, Any]:
         """What :meth:`load` needs to rebuild this model: max_disp, warp_rounding, ltnet version."""
@@ -313,22 +314,21 @@ class LTNet(nn.Module):
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike], reference_ops: bool = False) -> "LTNet":
-        """Rebuild a model written by :meth:`save`.
+        """Rebuild a model written by :meth:`save` (through :func:`ltnet.model.loading.load_model`,
+        with the max_disp and warp rounding it was saved with), in training mode as a new module is.
 
         Raises:
             ValueError: the file has no LTNet metadata (use :meth:`from_official` for published files).
         """
-        state_dict, metadata = _ckpt.read_checkpoint(path)
+        from .loading import load_model
+
+        checkpoint = _ckpt.load_file(path, "LTNet.load")
+        _, metadata = _ckpt.read_checkpoint(checkpoint)
         if "max_disp" not in metadata:
             raise ValueError(
                 f"LTNet.load: {os.fspath(path)} has no LTNet metadata; for a published checkpoint use "
                 "LTNet.from_official(path, max_disp=...)"
             )
-        model = cls(
-            max_disp=int(metadata["max_disp"]),
-            warp_rounding=str(metadata.get("warp_rounding", "nearest")),
-            reference_ops=reference_ops,
-        )
-        _ckpt.check_state_dict_keys(model.state_dict(), state_dict, "LTNet.load")
-        model.load_state_dict(state_dict)
-        return model
+        return load_model(
+            checkpoint, max_disp=int(metadata["max_disp"]), reference_ops=reference_ops, kind="ltnet", what="LTNet.load"
+        ).train()

@@ -40,6 +40,7 @@ from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.modules.conv import _ConvNd, _ConvTransposeNd
 from torch.nn.utils import fuse_conv_bn_eval
 
+from .constants import PRECISIONS
 from .layers import BasicConv
 
 __all__ = [
@@ -49,7 +50,6 @@ __all__ = [
     "optimize_for_inference",
 ]
 
-PRECISIONS = ("fp32", "bf16")
 # A convolution is made channels-last only when its input and output both have at least this many
 # channels. Below that an NHWC pixel is shorter than one AVX-512 vector of float32, so there is
 # little to vectorise over channels, and the first/last layers of each path (1-9 channels: the

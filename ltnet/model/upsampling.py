@@ -13,10 +13,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .constants import COST_SCALE
 from .layers import UP_KERNEL, UP_PADDING, UP_STRIDE, BasicConv, Conv2x
 
 __all__ = [
-    "UPSAMPLE_FACTOR",
     "NEIGHBOURS",
     "SPX_CHANNELS",
     "make_spx_4",
@@ -25,8 +25,6 @@ __all__ = [
     "context_upsample",
 ]
 
-# The 1/4 disparity is upsampled by 4 in each direction.
-UPSAMPLE_FACTOR = 4
 # A 3x3 neighbourhood: 9 weights per full-resolution pixel.
 NEIGHBOURHOOD = 3
 NEIGHBOURS = NEIGHBOURHOOD * NEIGHBOURHOOD
@@ -68,7 +66,7 @@ def context_upsample(disp: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         (B, 1, 4h, 4w).
     """
     B, _, h, w = disp.shape
-    f = UPSAMPLE_FACTOR
+    f = COST_SCALE  # the 1/4 disparity is upsampled by 4 in each direction
     neighbours = F.unfold(disp, NEIGHBOURHOOD, padding=NEIGHBOURHOOD // 2).view(B, NEIGHBOURS, h, 1, w, 1)
     # Broadcasting over the 4x4 block of each 1/4 pixel is nearest-neighbour upsampling, without
     # materialising the upsampled (B, 9, H, W) neighbourhood. reshape, not view: the weights are

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import torch
 
+from ..model.constants import WARP_ROUNDINGS
+
 FLOATING_DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 WARP_TARGETS = ("left", "right")
-WARP_ROUNDINGS = ("nearest", "floor")
 SIDES = ("left", "right")
 
 

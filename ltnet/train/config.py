@@ -34,21 +34,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP_ROUNDINGS
+
 __all__ = [
     "TrainConfig",
     "DistillConfig",
     "SCHEDULES",
-    "DISP_MULTIPLE",
-    "SIZE_MULTIPLE",
     "load_toml",
     "make_config",
     "make_distill_config",
     "parse_key_value",
 ]
-
-# The network needs max_disp and image sides in multiples of 32 (see ltnet.model.ltnet).
-DISP_MULTIPLE = 32
-SIZE_MULTIPLE = 32
 
 # Learning-rate schedules. The paper's presets decay at epoch boundaries ("after 10 epochs"):
 # SceneFlow (and Spring) 32 epochs, lr halved after epochs 10, 14, 18, 22, 26; USVInland
@@ -62,9 +58,7 @@ SCHEDULES: dict[str, dict[str, Any]] = {
     "usvinland": {"epochs": 600, "milestones": (300,), "gamma": 0.1},
 }
 
-WARP_ROUNDINGS = ("nearest", "floor")
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass

@@ -22,9 +22,9 @@ from typing import Any
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from ltnet.model.constants import pad_to_network
 from ltnet.metrics import TABLE_COLUMNS, MetricAccumulator, mean_metrics
 
 __all__ = [
@@ -38,16 +38,11 @@ __all__ = [
     "format_table",
 ]
 
-SIZE_MULTIPLE = 32
 # Column titles of the tables.
 COLUMN_TITLES = {
     "epe": "EPE px", "bad1": ">1px %", "bad2": ">2px %", "bad3": ">3px %", "d1": "D1 %",
     "1px": "1px %", "abs": "Abs px", "pixels": "pixels", "images": "pairs",
 }
-
-
-def _round_up(value: int, multiple: int) -> int:
-    return -(-value // multiple) * multiple
 
 
 @torch.no_grad()
@@ -66,11 +61,7 @@ def predict_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
         (B, 1, H, W) disparity, pixels.
     """
     H, W = left.shape[-2:]
-    Hp, Wp = _round_up(H, SIZE_MULTIPLE), max(_round_up(W, SIZE_MULTIPLE), max_disp)
-    pad = (0, Wp - W, 0, Hp - H)
-    if any(pad):
-        left, right = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
-    disp = model(left, right)
+    disp = model(pad_to_network(left, max_disp), pad_to_network(right, max_disp))
     if disp.dim() == 3:
         disp = disp.unsqueeze(1)
     return disp[..., :H, :W]

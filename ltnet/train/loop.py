@@ -307,32 +307,15 @@ def build_model(config: TrainConfig) -> nn.Module:
     ``init_weights`` (ours or published) is loaded into a model built with the config's
     ``warp_rounding``; ``init_imagenet`` fills the backbone (torchvision's MobileNetV2 file).
     """
-    from ltnet.model import LTNet
-    from ltnet.model import checkpoint as ckpt
-    from ltnet.model.backbone import load_imagenet_weights
+    from ltnet.model import LTNet, load_imagenet_weights, load_weights_into
 
     torch.manual_seed(config.seed)
     model = LTNet(max_disp=config.max_disp, warp_rounding=config.warp_rounding, reference_ops=config.reference_ops)
     if config.init_imagenet:
         load_imagenet_weights(model.feature, config.init_imagenet)
     if config.init_weights:
-        state_dict, _ = ckpt.read_checkpoint(_torch_load(config.init_weights, "--init-weights"))
-        try:
-            ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"--init-weights {config.init_weights}")
-        except KeyError as error:  # not an LTNet checkpoint: a user error, not a bug
-            raise ValueError(str(error).strip("'\"")) from None
-        model.load_state_dict(state_dict)
+        load_weights_into(model, config.init_weights, "--init-weights")
     return model
-
-
-def _torch_load(path: str | os.PathLike, option: str) -> Any:
-    """``torch.load(weights_only=True)``, a file that is no checkpoint raising ValueError."""
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as error:  # torch raises several kinds for a file that is no checkpoint
-        raise ValueError(f"{option}: cannot read {os.fspath(path)} as a checkpoint: {str(error).splitlines()[0]}") from None
 
 
 def _probe_unused_parameters(model: nn.Module, max_disp: int, device: torch.device) -> list[str]:
@@ -422,7 +405,9 @@ def _save_weights_atomically(model: nn.Module, path: Path) -> None:
 
 
 def _load_training_checkpoint(path: Path) -> dict[str, Any]:
-    state = _torch_load(path, "--resume")
+    from ltnet.model.checkpoint import load_file
+
+    state = load_file(path, "--resume")
     if not isinstance(state, Mapping) or state.get("format") != TRAIN_CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a training checkpoint (no optimiser state): resume needs last.pt or step_*.pt")
     return dict(state)

@@ -1,0 +1,191 @@
+"""The one door to a trained network: :func:`load_model` builds an LTNet from any checkpoint kind.
+
+Every caller goes through here: :class:`~ltnet.inference.StereoMatcher`, the trainer's
+``--init-weights``, evaluation, export, the CLI, and :meth:`LTNet.load` /
+:meth:`LTNet.from_official`. Files are opened by :func:`ltnet.model.checkpoint.load_file`.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+import warnings
+from collections.abc import Mapping
+from typing import Any, Union
+
+import torch
+
+from . import checkpoint as ckpt
+from .constants import WARP_ROUNDINGS, check_max_disp
+from .ltnet import LTNet
+
+__all__ = [
+    "WeightsLike",
+    "NoDefaultWeightsWarning",
+    "PreliminaryWeightsWarning",
+    "default_weights_available",
+    "load_model",
+    "load_weights_into",
+]
+
+WeightsLike = Union[str, os.PathLike, Mapping[str, Any], None]
+
+# Packaged default weights (an LTNet.save checkpoint), looked up inside the installed package.
+DEFAULT_WEIGHTS_PACKAGE = "ltnet"
+DEFAULT_WEIGHTS_RESOURCE = ("weights", "ltnet_default.pt")
+# Seed of the random initialisation used when no default weights are shipped: repeatable runs.
+RANDOM_INIT_SEED = 0
+NO_DEFAULT_WEIGHTS_MESSAGE = (
+    "no trained default weights are shipped yet; using random weights — disparities are meaningless"
+)
+# The published code truncates in its warp; its checkpoints were trained with that.
+PUBLISHED_WARP_ROUNDING = "floor"
+
+
+class NoDefaultWeightsWarning(UserWarning):
+    """No trained weights are packaged: the model is randomly initialised (filter it by class)."""
+
+
+class PreliminaryWeightsWarning(UserWarning):
+    """The packaged default weights are marked preliminary: far from the accuracy they should have
+    (their metadata says how far); pass weights of your own for real work."""
+
+
+def _default_weights():
+    resource = importlib.resources.files(DEFAULT_WEIGHTS_PACKAGE)
+    for part in DEFAULT_WEIGHTS_RESOURCE:  # one part per joinpath: Python 3.10 takes only one
+        resource = resource.joinpath(part)
+    return resource
+
+
+def default_weights_available() -> bool:
+    """Whether the package ships trained default weights (``ltnet/weights/ltnet_default.pt``)."""
+    return _default_weights().is_file()
+
+
+def _read(weights: str | os.PathLike | Mapping[str, Any], what: str) -> tuple[dict, dict, str]:
+    """(state_dict, metadata, where) of a path or a loaded checkpoint object."""
+    if isinstance(weights, (str, os.PathLike)):
+        source, where = ckpt.load_file(weights, what), os.fspath(weights)
+    elif isinstance(weights, Mapping):
+        source, where = weights, "the weights dict"
+    else:
+        raise TypeError(
+            f"{what}: weights must be a path, a state_dict / checkpoint dict or None, got "
+            f"{type(weights).__name__}"
+        )
+    try:
+        state_dict, metadata = ckpt.read_checkpoint(source)
+    except TypeError:
+        keys = list(source)[:8] if isinstance(source, Mapping) else type(source).__name__
+        raise ValueError(
+            f"{what}: {where} is not an LTNet checkpoint: expected an ltnet checkpoint "
+            "(LTNet.save: 'state_dict' and 'metadata') or a published state_dict (optionally under "
+            f"'model' or 'state_dict'), got {keys}"
+        ) from None
+    return state_dict, metadata, where
+
+
+def load_model(
+    weights: WeightsLike = None,
+    *,
+    max_disp: int = 192,
+    warp_rounding: str | None = None,
+    reference_ops: bool = False,
+    kind: str = "auto",
+    what: str = "load_model",
+) -> LTNet:
+    """Build an LTNet in eval mode from any checkpoint kind, recognised by its content.
+
+    Args:
+        weights: one of
+            - a path to, or the loaded dict of, an ltnet checkpoint (``LTNet.save``, a training
+              ``last.pt`` / ``step_*.pt`` or the packaged release file: a ``state_dict`` with
+              ``metadata``);
+            - a published LTNet checkpoint: a bare state_dict or one under ``"model"`` /
+              ``"state_dict"``, keys optionally prefixed ``module.``;
+            - None: the packaged default weights, or, when none are shipped, a seeded random
+              initialisation with a :class:`NoDefaultWeightsWarning`.
+        max_disp: disparity search range in pixels, a positive multiple of 32. The weights do
+            not depend on it (the 3-D convolutions slide over disparity), so it may differ from
+            the value a checkpoint was trained with. Default: 192.
+        warp_rounding: the LRR warp rounding, "nearest" or "floor". Default (None): what the
+            checkpoint was trained with (its metadata; "floor" for published checkpoints).
+        reference_ops: run the plain-torch operators instead of the native kernels.
+        kind: "auto" (by content), "ltnet" (ours only) or "published" (published only).
+        what: the caller's name, for the messages.
+
+    Returns:
+        the LTNet, in eval mode, on the CPU.
+
+    Raises:
+        FileNotFoundError: ``weights`` is a path that does not exist.
+        ValueError: ``weights`` is not a checkpoint of a known kind (or not of ``kind``), or
+            ``max_disp`` / ``warp_rounding`` is invalid.
+        KeyError: the state_dict does not fit LTNet (keys named in the message).
+    """
+    max_disp = check_max_disp(what, max_disp)
+    if warp_rounding is not None and warp_rounding not in WARP_ROUNDINGS:
+        raise ValueError(f"{what}: warp_rounding must be one of {WARP_ROUNDINGS}, got {warp_rounding!r}")
+    if kind not in ("auto", "ltnet", "published"):
+        raise ValueError(f"{what}: kind must be 'auto', 'ltnet' or 'published', got {kind!r}")
+    if weights is None:
+        return _load_default(max_disp, warp_rounding, reference_ops, what)
+
+    state_dict, metadata, where = _read(weights, what)
+    ours = "max_disp" in metadata  # LTNet.save writes it; published files have no metadata
+    if kind == "ltnet" and not ours:
+        raise ValueError(
+            f"{what}: {where} has no LTNet metadata; for a published checkpoint use "
+            "LTNet.from_official(path, max_disp=...)"
+        )
+    if kind == "published":
+        ours = False
+    if warp_rounding is None:
+        warp_rounding = str(metadata.get("warp_rounding", "nearest")) if ours else PUBLISHED_WARP_ROUNDING
+    model = LTNet(max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops)
+    ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
+    model.load_state_dict(state_dict)
+    return model.eval()
+
+
+def _load_default(max_disp: int, warp_rounding: str | None, reference_ops: bool, what: str) -> LTNet:
+    resource = _default_weights()
+    if not resource.is_file():
+        warnings.warn(NO_DEFAULT_WEIGHTS_MESSAGE, NoDefaultWeightsWarning, stacklevel=4)
+        # fork_rng: seed the init without touching the caller's random stream.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(RANDOM_INIT_SEED)
+            model = LTNet(max_disp=max_disp, warp_rounding=warp_rounding or "nearest", reference_ops=reference_ops)
+        return model.eval()
+    with importlib.resources.as_file(resource) as path:
+        checkpoint = ckpt.load_file(path, what)
+    model = load_model(
+        checkpoint, max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops, what=what
+    )
+    metadata = checkpoint.get("metadata", {})
+    if metadata.get("preliminary"):
+        warnings.warn(
+            f"the shipped default weights are preliminary: {metadata.get('note', '')}",
+            PreliminaryWeightsWarning,
+            stacklevel=4,
+        )
+    return model
+
+
+def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mapping[str, Any], what: str) -> None:
+    """Load a checkpoint's weights (ours or published) into an existing LTNet, keeping its
+    configuration (max_disp, warp rounding, device). A state_dict that does not fit raises a
+    ValueError naming the keys: a user error, not a bug.
+
+    Args:
+        model: the network to fill in place.
+        weights: a path or a loaded checkpoint object (see :func:`load_model`).
+        what: the caller (e.g. ``"--init-weights"``), for the messages.
+    """
+    state_dict, _, where = _read(weights, what)
+    try:
+        ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} {where}")
+    except KeyError as error:
+        raise ValueError(str(error).strip("'\"")) from None
+    model.load_state_dict(state_dict)
