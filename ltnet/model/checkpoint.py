@@ -28,6 +28,9 @@ __all__ = [
 CHECKPOINT_FORMAT = "ltnet-checkpoint-v1"
 # Prefix added by torch.nn.DataParallel / DistributedDataParallel.
 _WRAPPER_PREFIX = "module."
+# First bytes of torch.save files: a zip archive (the default since torch 1.6), or a bare pickle.
+_ZIP_MAGIC = b"PK\x03\x04"
+_PICKLE_MAGIC = b"\x80"
 # Keys under which training scripts commonly nest the state_dict.
 _NESTING_KEYS = ("state_dict", "model")
 
@@ -51,15 +54,23 @@ def load_file(path: Union[str, os.PathLike], what: str = "checkpoint") -> Any:
         raise FileNotFoundError(f"{what}: weights file not found: {path}")
     if os.path.isdir(path):
         raise ValueError(f"{what}: {path} is a folder, expected a checkpoint file (.pt / .pth)")
+    with open(path, "rb") as file:
+        head = file.read(len(_ZIP_MAGIC))
+    if not head.startswith(_ZIP_MAGIC) and not head.startswith(_PICKLE_MAGIC):
+        raise ValueError(
+            f"{what}: cannot read weights file {path}: it is not a PyTorch checkpoint "
+            "(torch.save writes a zip archive; this file starts with other bytes)"
+        )
     try:
         # weights_only: a checkpoint is data, never code to run.
         return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises several kinds for a file that is no checkpoint
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ValueError(
-            f"{what}: cannot read weights file {path}: it is not a PyTorch checkpoint "
-            f"(torch.load: {reason})"
-        ) from None
+    except Exception as error:  # torch raises several kinds for a damaged or foreign file
+        text = str(error).strip()
+        if "weights_only" in text or "Weights only load failed" in text:
+            reason = "it holds Python objects other than tensors and plain data, which are not loaded"
+        else:
+            reason = f"torch.load: {text.splitlines()[0] if text else type(error).__name__}"
+        raise ValueError(f"{what}: cannot read weights file {path}: {reason}") from None
 
 
 def unwrap_state_dict(obj: Mapping[str, Any]) -> dict[str, torch.Tensor]:
