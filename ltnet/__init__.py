@@ -7,8 +7,9 @@ The front door::
     disparity = matcher.compute(left, right)         # (H, W) float32, pixels of the left view
 
 Names are imported on first use (``import ltnet`` alone does not import torch, so the command
-line starts quickly); the operators' native kernels load with :mod:`ltnet.ops`, which checks that
-they were built against the torch that is running.
+line starts quickly). ``import ltnet`` does check that the native kernels were built against the
+installed torch release, and raises an ImportError naming both versions when they differ; the
+kernels themselves load with :mod:`ltnet.ops`.
 """
 
 from __future__ import annotations
@@ -16,7 +17,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from ._extension import check_torch_release as _check_torch_release
+
 __version__ = "0.1.0"
+
+_check_torch_release()
 
 # public name -> the module that defines it (imported when the name is first used)
 _EXPORTS = {
