@@ -27,13 +27,9 @@ from ltnet.train import commands
 from ltnet.train.config import SCHEDULES, make_config, make_distill_config
 from ltnet.train.distill import TeacherLabelDataset, label_path
 from ltnet.train.evaluate import build_eval_dataset, evaluate_model
-from ltnet.train.loop import (
-    TRAIN_CHECKPOINT_FORMAT,
-    _StopRequest,
-    build_model,
-    find_resume_checkpoint,
-    make_lr_lambda,
-)
+from ltnet.train.checkpoints import TRAIN_CHECKPOINT_FORMAT, find_resume_checkpoint
+from ltnet.train.schedules import make_lr_lambda
+from ltnet.train.trainer import _StopRequest, build_model
 
 HEIGHT, WIDTH, MAX_DISP = 64, 128, 32
 PAIRS = 3
@@ -224,7 +220,7 @@ def test_ddp_two_processes_on_cpu_end_with_identical_weights(data, tmp_path):
         import argparse, os, sys
         import torch
         from ltnet.train import commands
-        from ltnet.train.loop import Trainer
+        from ltnet.train.trainer import Trainer
 
         parser = argparse.ArgumentParser()
         commands.add_train_parser(parser.add_subparsers(dest="command"))
@@ -398,7 +394,8 @@ class _SignalOnRead(torch.utils.data.Dataset):
 
 
 def test_sigterm_saves_a_checkpoint_and_the_run_resumes(data, tmp_path):
-    from ltnet.train.loop import Trainer, build_train_dataset
+    from ltnet.train.data import build_train_dataset
+    from ltnet.train.trainer import Trainer
 
     config = make_config(overrides={
         "dataset": "list", "list_file": str(data / "train.txt"), "data_root": str(data), "steps": 2, "batch_size": 1,

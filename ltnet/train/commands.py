@@ -3,7 +3,7 @@
 
 Each ``add_<name>_parser(subparsers)`` adds its subcommand and sets ``handler=`` the function
 that runs it (``handler(args) -> exit code``), as :mod:`ltnet.cli` expects. Handlers only turn
-options into library calls (:mod:`ltnet.train.loop`, :mod:`~ltnet.train.evaluate`,
+options into library calls (:mod:`ltnet.train.trainer`, :mod:`~ltnet.train.evaluate`,
 :mod:`~ltnet.train.distill`); user errors are raised as ValueError / OSError.
 
 Training options may also come from a TOML file (``--config FILE``, see
@@ -263,7 +263,7 @@ def _print_summary(command: str, summary: dict[str, Any]) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Handler of ``ltnet train``."""
-    from .loop import Trainer
+    from .trainer import Trainer
 
     config = config_from_args(args)
     trainer = Trainer(config)
@@ -400,10 +400,10 @@ def run_teacher_labels(args: argparse.Namespace) -> int:
     from ltnet.data.datasets import build_dataset
 
     from .distill import generate_teacher_labels, make_teacher
-    from .loop import _dataset_kwargs
+    from .data import dataset_kwargs
 
     _set_threads(args.threads)
-    dataset = build_dataset(args.dataset, **_dataset_kwargs(args.dataset, args.data_root, args.list_file, dict(args.dataset_args or [])))
+    dataset = build_dataset(args.dataset, **dataset_kwargs(args.dataset, args.data_root, args.list_file, dict(args.dataset_args or [])))
     teacher = make_teacher(args.teacher, max_disp=args.max_disp, device=args.device)
     counts = generate_teacher_labels(
         dataset, args.out, teacher, exclude_water=args.exclude_water, water_masks=args.water_masks,

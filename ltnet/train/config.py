@@ -40,6 +40,7 @@ __all__ = [
     "TrainConfig",
     "DistillConfig",
     "SCHEDULES",
+    "ADAM_BETAS",
     "load_toml",
     "make_config",
     "make_distill_config",
@@ -58,12 +59,14 @@ SCHEDULES: dict[str, dict[str, Any]] = {
     "usvinland": {"epochs": 600, "milestones": (300,), "gamma": 0.1},
 }
 
+# The paper's optimiser: Adam with beta1 = 0.9, beta2 = 0.999.
+ADAM_BETAS = (0.9, 0.999)
 DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass
 class TrainConfig:
-    """Everything a training run needs (see :class:`ltnet.train.loop.Trainer`).
+    """Everything a training run needs (see :class:`ltnet.train.trainer.Trainer`).
 
     Attributes:
         dataset: dataset name for :func:`ltnet.data.datasets.build_dataset` ("list",

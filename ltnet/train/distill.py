@@ -369,7 +369,9 @@ def run_distillation(
     Returns:
         ``{"stage1": summary, "stage2": summary, "weights": path of the final weights}``.
     """
-    from .loop import FINAL_WEIGHTS, BEST_WEIGHTS, Trainer, build_train_dataset, make_train_transform
+    from .checkpoints import BEST_WEIGHTS, FINAL_WEIGHTS
+    from .data import build_train_dataset, make_train_transform
+    from .trainer import Trainer
 
     out = Path(config.out)
     stage1 = config.replace(out=str(out / "stage1"), resume="auto", **distill.stage_length(1))

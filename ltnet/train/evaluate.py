@@ -195,9 +195,9 @@ def build_eval_dataset(
     from ltnet.data.datasets import build_dataset
     from ltnet.data.transforms import eval_transform
 
-    from .loop import _dataset_kwargs
+    from .data import dataset_kwargs
 
-    return build_dataset(dataset, transform=eval_transform(), **_dataset_kwargs(dataset, data_root, list_file, dataset_args or {}))
+    return build_dataset(dataset, transform=eval_transform(), **dataset_kwargs(dataset, data_root, list_file, dataset_args or {}))
 
 
 def evaluate(
@@ -296,7 +296,9 @@ def cross_validate(
     from ltnet.inference import load_model
 
     from .distill import TeacherLabelDataset, run_distillation
-    from .loop import DistributedContext, Trainer, build_train_dataset, make_train_transform
+    from .data import build_train_dataset, make_train_transform
+    from .distributed import DistributedContext
+    from .trainer import Trainer
 
     out = Path(config.out)
     results: list[EvaluationResult] = []

@@ -1,0 +1,89 @@
+"""Validation scorers: how the :class:`~ltnet.train.trainer.Trainer` scores the model on its
+validation set, and which value picks ``best.pt``.
+
+A scorer is called as ``scorer(model, dataset, device) -> result``, on the main process only
+(the others wait): ``model`` is the network itself (never a DDP wrapper), ``dataset`` the
+validation set, ``device`` where to run; ``result`` is a dict of floats. It may switch the model
+to eval mode; the trainer puts it back in its training mode afterwards.
+
+Attributes the trainer reads:
+
+- ``name``: the key of ``result`` that picks ``best.pt``; lower is better, non-finite never wins.
+- ``columns``: the keys written to ``val.csv`` (after ``step``), in order.
+- ``scalars``: the keys plotted on TensorBoard (``val/<key>``).
+
+Example: score by a held-out loss (what a self-supervised adaptation keeps its best weights by)::
+
+    class HeldOutLoss(Scorer):
+        name = "loss"
+        columns = scalars = ("loss",)
+
+        def __init__(self, objective):
+            self.objective = objective
+
+        @torch.no_grad()
+        def __call__(self, model, dataset, device):
+            model.eval()
+            losses = [float(self.objective(model, default_collate([dataset[i]]))[0]) for i in range(len(dataset))]
+            return {"loss": sum(losses) / len(losses)}
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn as nn
+from torch.utils.data import Dataset
+
+from ltnet.metrics import TABLE_COLUMNS
+
+from .config import TrainConfig
+from .evaluate import evaluate_model
+
+__all__ = ["Scorer", "DisparityScorer"]
+
+
+class Scorer:
+    """Base of the validation scorers (see the module docstring).
+
+    Subclasses set ``name``, ``columns``, ``scalars`` and implement
+    ``__call__(model, dataset, device) -> dict[str, float]``.
+    """
+
+    name: str = "score"
+    columns: tuple[str, ...] = ("score",)
+    scalars: tuple[str, ...] = ("score",)
+
+    def __call__(self, model: nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:
+        raise NotImplementedError(f"{type(self).__name__} must implement __call__(model, dataset, device) -> dict")
+
+
+class DisparityScorer(Scorer):
+    """End-point error and bad-x of the eval-mode disparity against the ground truth
+    (:func:`~ltnet.train.evaluate.evaluate_model`): the trainer's default; ``best.pt`` is the
+    lowest EPE's.
+
+    Args:
+        max_disp: the model's disparity range (ground truth at or above it is not scored).
+        limit: score the first N pairs only (None: all).
+
+    Result: the per-image means of ``epe``, ``bad1``, ``bad2``, ``bad3``, ``d1`` (and the other
+    metrics of :mod:`ltnet.metrics`), ``images`` the pairs with ground truth.
+    """
+
+    name = "epe"
+    columns = (*TABLE_COLUMNS["default"], "images")
+    scalars = ("epe", "bad1", "bad3", "d1")
+
+    def __init__(self, max_disp: int, limit: int | None = None) -> None:
+        self.max_disp = max_disp
+        self.limit = limit
+
+    @classmethod
+    def from_config(cls, config: TrainConfig) -> "DisparityScorer":
+        """The scorer of a :class:`~ltnet.train.config.TrainConfig` (max_disp, val_limit)."""
+        return cls(config.max_disp, limit=config.val_limit)
+
+    def __call__(self, model: nn.Module, dataset: Dataset, device: torch.device) -> dict[str, Any]:
+        return evaluate_model(model, dataset, max_disp=self.max_disp, device=device, limit=self.limit).mean
