@@ -3,20 +3,44 @@
 
 Each ``add_<name>_parser(subparsers)`` adds its subcommand and sets ``handler=`` the function
 that runs it (``handler(args) -> exit code``), as :mod:`ltnet.cli` expects. Handlers only turn
-options into library calls (:mod:`ltnet.train.trainer`, :mod:`~ltnet.train.evaluate`,
-:mod:`~ltnet.train.distill`); user errors are raised as ValueError / OSError.
+options into library calls (:mod:`~ltnet.train.trainer`, :mod:`~ltnet.train.evaluate`,
+:mod:`~ltnet.train.distill`) and import them inside the function, so building the parsers
+imports no torch; user errors are raised as ValueError / OSError.
 
 Training options may also come from a TOML file (``--config FILE``, see
 :mod:`ltnet.train.config`); options given on the command line win.
+
+One help convention for every command (:class:`_HelpFormatter`): an option's default is never
+written in its help text but appended from where it is defined (the config dataclasses, or the
+``default=`` of the option); options whose default is None say what happens when they are
+omitted. Choices come from their homes (:mod:`ltnet.model.constants`, :mod:`ltnet.train.config`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
 from typing import Any
+
+from ltnet.exit_codes import EXIT_INTERRUPTED, EXIT_OK
+from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP_ROUNDINGS
+
+from .config import (
+    ADAM_BETAS,
+    CROSS_VALIDATION_FOLDS,
+    CROSS_VALIDATION_SEED,
+    DEVICES,
+    SCHEDULES,
+    DistillConfig,
+    TrainConfig,
+    load_toml,
+    make_config,
+    make_distill_config,
+    parse_key_value,
+)
 
 __all__ = [
     "add_train_parser",
@@ -33,13 +57,63 @@ __all__ = [
     "resolve_imagenet_weights",
 ]
 
-EXIT_OK = 0
-EXIT_INTERRUPTED = 130
 # --init-imagenet without a path: $LTNET_IMAGENET_WEIGHTS, else where torchvision caches the file.
 IMAGENET_WEIGHTS_ENV = "LTNET_IMAGENET_WEIGHTS"
 IMAGENET_WEIGHTS_FILE = "mobilenet_v2-b0353104.pth"
 _DEFAULT_IMAGENET = "default"
-_FORMATTER = argparse.RawDescriptionHelpFormatter
+# The datasets of ltnet.data.datasets.DATASETS, for the help text (that module imports torch;
+# tests check the two agree). The metrics tables likewise: ltnet.metrics.TABLE_COLUMNS.
+_DATASET_NAMES = (
+    "list", "synthetic", "sceneflow", "flyingthings3d", "driving", "monkaa", "usvinland", "spring", "kitti2012",
+    "kitti2015", "middlebury2014", "eth3d",
+)
+_METRIC_TABLES = ("default", "spring")
+# The defaults of the options that set a TrainConfig / DistillConfig field, by field name.
+_CONFIG_DEFAULTS: dict[str, Any] = {
+    f.name: f.default
+    for config in (TrainConfig, DistillConfig)
+    for f in dataclasses.fields(config)
+    if f.default is not dataclasses.MISSING
+}
+
+
+def _shown(value: Any) -> str:
+    """A default as the user would type it (``256 512``, ``0.001``)."""
+    if isinstance(value, (tuple, list)):
+        return " ".join(_shown(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and epilogs keep their line breaks; every option that takes a value ends its
+    help with ``(default: X)``: its ``default=``, or, for the options of the commands that read
+    ``--config`` (their argparse default is SUPPRESS, so that a file's value stands), the config
+    dataclass field's. None defaults are left to the help text ("omitted: ...")."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.nargs == 0 or not action.option_strings or "%(default)" in text:
+            return text  # flags and positionals: nothing to show
+        default = _CONFIG_DEFAULTS.get(action.dest) if action.default is argparse.SUPPRESS else action.default
+        if default is None:
+            return text
+        return f"{text} (default: {_shown(default).replace('%', '%%')})"  # the help is %-formatted next
+
+
+def _new_parser(
+    subparsers: argparse._SubParsersAction, name: str, *, reads_config: bool, **kwargs: Any
+) -> argparse.ArgumentParser:
+    """The subcommand ``name`` with the one help convention.
+
+    Args:
+        reads_config: the command takes ``--config FILE``: an option left out is then absent
+            from the parsed args (SUPPRESS), so the file's value stands.
+    """
+    if reads_config:
+        kwargs["argument_default"] = argparse.SUPPRESS
+    return subparsers.add_parser(name, formatter_class=_HelpFormatter, **kwargs)
 
 
 def resolve_imagenet_weights(value: str) -> str:
@@ -68,21 +142,25 @@ def resolve_imagenet_weights(value: str) -> str:
 
 
 def _key_value(text: str) -> tuple[str, Any]:
-    from .config import parse_key_value
-
     try:
         return parse_key_value(text)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+def _schedule_help() -> str:
+    """``--schedule``'s help, the presets' lengths and decays read from SCHEDULES."""
+    presets = [
+        f"{name}: {preset['epochs']} epochs, lr x {_shown(preset['gamma'])} after epochs {_shown(preset['milestones'])}"
+        for name, preset in SCHEDULES.items()
+        if "epochs" in preset
+    ]
+    return "constant / cosine (step-based); multistep (--milestones, --gamma); " + "; ".join(presets)
+
+
 def _add_data_options(parser: argparse.ArgumentParser, required: bool = False) -> None:
     data = parser.add_argument_group("data")
-    data.add_argument(
-        "--dataset", metavar="NAME", required=required,
-        help="list, synthetic, sceneflow, flyingthings3d, driving, monkaa, usvinland, spring, kitti2012, kitti2015, "
-        "middlebury2014, eth3d",
-    )
+    data.add_argument("--dataset", metavar="NAME", required=required, help=", ".join(_DATASET_NAMES))
     data.add_argument("--data-root", metavar="DIR", help="the dataset's folder (list files: what their paths are relative to)")
     data.add_argument("--list", dest="list_file", metavar="FILE", help="list file of --dataset list: lines 'left right disparity'")
     data.add_argument(
@@ -96,64 +174,60 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML file of options (command-line options win)")
     _add_data_options(parser)
     data = parser.add_argument_group("augmentation")
-    data.add_argument("--crop", nargs=2, type=int, metavar=("H", "W"), help="training crop, multiples of 32 (default: 256 512)")
-    data.add_argument("--occlusion-prob", type=float, metavar="P", help="right-image occlusion patch probability (default: 0.5)")
+    data.add_argument("--crop", nargs=2, type=int, metavar=("H", "W"), help=f"training crop, multiples of {SIZE_MULTIPLE}")
+    data.add_argument("--occlusion-prob", type=float, metavar="P", help="right-image occlusion patch probability")
     data.add_argument("--no-jitter", dest="jitter", action="store_false", help="no colour jitter")
-    data.add_argument("--synthetic-length", type=int, metavar="N", help="distinct synthetic scenes (default: one per training sample)")
+    data.add_argument("--synthetic-length", type=int, metavar="N", help="distinct synthetic scenes (omitted: one per training sample)")
 
     val = parser.add_argument_group("validation (best.pt = the best EPE)")
-    val.add_argument("--val-dataset", metavar="NAME", help="validation dataset (default: --dataset)")
-    val.add_argument("--val-data-root", metavar="DIR", help="its folder (default: --data-root)")
+    val.add_argument("--val-dataset", metavar="NAME", help="validation dataset (omitted: --dataset)")
+    val.add_argument("--val-data-root", metavar="DIR", help="its folder (omitted: --data-root)")
     val.add_argument("--val-list", metavar="FILE", help="its list file")
     val.add_argument("--val-dataset-arg", dest="val_dataset_args", action="append", type=_key_value, metavar="KEY=VALUE",
                      help="its constructor arguments (e.g. split=val)")
-    val.add_argument("--val-every", type=int, metavar="N", help="validate every N steps (default: only at the end)")
+    val.add_argument("--val-every", type=int, metavar="N", help="validate every N steps, 0: only at the end")
     val.add_argument("--val-limit", type=int, metavar="N", help="validate on the first N pairs")
 
     model = parser.add_argument_group("model")
-    model.add_argument("--max-disp", type=int, metavar="D", help="disparity range, a multiple of 32 (default: 192)")
+    model.add_argument("--max-disp", type=int, metavar="D", help=f"disparity range, a multiple of {DISP_MULTIPLE}")
     model.add_argument(
         "--init-imagenet", nargs="?", const=_DEFAULT_IMAGENET, metavar="PATH",
         help=f"initialise the backbone from torchvision's ImageNet {IMAGENET_WEIGHTS_FILE} (no PATH: "
         f"${IMAGENET_WEIGHTS_ENV} or torchvision's cache)",
     )
     model.add_argument("--init-weights", metavar="PATH", help="start from a checkpoint (ltnet's or a published one)")
-    model.add_argument("--warp-rounding", choices=("nearest", "floor"), help="LRR forward-warp rounding (default: nearest)")
+    model.add_argument("--warp-rounding", choices=WARP_ROUNDINGS, help="LRR forward-warp rounding")
     model.add_argument("--reference-ops", action="store_true", help="plain-torch operators instead of the native kernels")
 
-    opt = parser.add_argument_group("optimisation (Adam, betas 0.9 / 0.999)")
+    opt = parser.add_argument_group(f"optimisation (Adam, betas {' / '.join(map(str, ADAM_BETAS))})")
     opt.add_argument("--steps", type=int, metavar="N", help="optimiser steps (wins over --epochs)")
-    opt.add_argument("--epochs", type=int, metavar="N", help="epochs (default: the schedule preset's)")
-    opt.add_argument("--batch-size", type=int, metavar="B", help="pairs per step and process (default: 8)")
-    opt.add_argument("--lr", type=float, metavar="LR", help="initial learning rate (default: 1e-3)")
-    opt.add_argument(
-        "--schedule", choices=("constant", "cosine", "multistep", "sceneflow", "spring", "usvinland"),
-        help="constant / cosine (step-based); multistep (--milestones, --gamma); sceneflow, spring: 32 epochs, "
-        "lr / 2 after epochs 10 14 18 22 26; usvinland: 600 epochs, lr / 10 after 300 (default: constant)",
-    )
-    opt.add_argument("--milestones", nargs="+", type=float, metavar="EPOCH", help="epochs after which lr *= gamma")
-    opt.add_argument("--gamma", type=float, help="lr decay factor at each milestone")
-    opt.add_argument("--warmup-steps", type=int, metavar="N", help="linear warm-up steps (default: 0)")
-    opt.add_argument("--min-lr", type=float, metavar="LR", help="final lr of the cosine schedule (default: 0)")
-    opt.add_argument("--weight-decay", type=float, metavar="W", help="Adam weight decay (default: 0)")
-    opt.add_argument("--grad-clip", type=float, metavar="NORM", help="clip the gradient norm (default: no clipping)")
+    opt.add_argument("--epochs", type=int, metavar="N", help="epochs (omitted: the schedule preset's)")
+    opt.add_argument("--batch-size", type=int, metavar="B", help="pairs per step and process")
+    opt.add_argument("--lr", type=float, metavar="LR", help="initial learning rate")
+    opt.add_argument("--schedule", choices=tuple(SCHEDULES), help=_schedule_help())
+    opt.add_argument("--milestones", nargs="+", type=float, metavar="EPOCH", help="epochs after which lr *= gamma (omitted: the preset's)")
+    opt.add_argument("--gamma", type=float, help="lr decay factor at each milestone (omitted: the preset's)")
+    opt.add_argument("--warmup-steps", type=int, metavar="N", help="linear warm-up steps")
+    opt.add_argument("--min-lr", type=float, metavar="LR", help="final lr of the cosine schedule")
+    opt.add_argument("--weight-decay", type=float, metavar="W", help="Adam weight decay")
+    opt.add_argument("--grad-clip", type=float, metavar="NORM", help="clip the gradient norm (omitted: no clipping)")
 
     run = parser.add_argument_group("run")
-    run.add_argument("--out", metavar="DIR", help="output folder (default: runs/train)")
-    run.add_argument("--checkpoint-every", type=int, metavar="N", help="write OUT/last.pt every N steps (default: 500)")
-    run.add_argument("--snapshot-every", type=int, metavar="N", help="also write OUT/step_<N>.pt every N steps, 0: never (default: 5000)")
-    run.add_argument("--keep-snapshots", type=int, metavar="K", help="keep the newest K snapshots, 0: all (default: 5)")
-    run.add_argument("--log-every", type=int, metavar="N", help="a row of OUT/log.csv every N steps (default: 10)")
+    run.add_argument("--out", metavar="DIR", help="output folder")
+    run.add_argument("--checkpoint-every", type=int, metavar="N", help="write OUT/last.pt every N steps")
+    run.add_argument("--snapshot-every", type=int, metavar="N", help="also write OUT/step_<N>.pt every N steps, 0: never")
+    run.add_argument("--keep-snapshots", type=int, metavar="K", help="keep the newest K snapshots, 0: all")
+    run.add_argument("--log-every", type=int, metavar="N", help="a row of OUT/log.csv every N steps")
     run.add_argument(
         "--resume", nargs="?", const="auto", metavar="CKPT",
         help="resume from CKPT, or without it from OUT/last.pt or the newest snapshot (fresh start if none)",
     )
-    run.add_argument("--workers", type=int, metavar="N", help="DataLoader worker processes (default: 0)")
-    run.add_argument("--threads", type=int, metavar="N", help="torch threads per process (default: torch's)")
-    run.add_argument("--seed", type=int, help="seed of initialisation, data order and augmentation (default: 0)")
-    run.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: auto (CUDA when available)")
-    run.add_argument("--precision", choices=("fp32", "bf16"),
-                     help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32 (default: fp32)")
+    run.add_argument("--workers", type=int, metavar="N", help="DataLoader worker processes")
+    run.add_argument("--threads", type=int, metavar="N", help="torch threads per process (omitted: torch's default)")
+    run.add_argument("--seed", type=int, help="seed of initialisation, data order and augmentation")
+    run.add_argument("--device", choices=DEVICES, help="auto: CUDA when available")
+    run.add_argument("--precision", choices=PRECISIONS,
+                     help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32")
     run.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     run.add_argument("--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)")
 
@@ -164,22 +238,17 @@ def _add_distill_options(parser: argparse.ArgumentParser, required: bool) -> Non
     group.add_argument("--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)")
     group.add_argument("--keep-water-labels", dest="exclude_water", action="store_false",
                        help="supervise water pixels too (the paper removes them)")
-    group.add_argument("--label-png-scale", type=float, metavar="S", help="pixels per unit of PNG labels")
+    group.add_argument("--label-png-scale", type=float, metavar="S", help="pixels per unit of PNG labels (omitted: by bit depth)")
     group.add_argument("--stage1-steps", type=int, metavar="N", help="stage 1 steps")
-    group.add_argument("--stage1-epochs", type=int, metavar="N", help="stage 1 epochs (default: 300, the paper's)")
+    group.add_argument("--stage1-epochs", type=int, metavar="N",
+                       help=f"stage 1 epochs (omitted, and no --stage1-steps: {DistillConfig.PAPER_STAGE1_EPOCHS}, the paper's)")
     group.add_argument("--stage2-steps", type=int, metavar="N", help="stage 2 steps")
-    group.add_argument("--stage2-epochs", type=int, metavar="N", help="stage 2 epochs (default: 50)")
-    group.add_argument("--stage2-lr", type=float, metavar="LR", help="stage 2 learning rate (default: 1e-4)")
-
-
-def _new_parser(subparsers: argparse._SubParsersAction, name: str, **kwargs: Any) -> argparse.ArgumentParser:
-    # SUPPRESS: an option left out is absent from args, so the TOML file's value stands.
-    return subparsers.add_parser(name, argument_default=argparse.SUPPRESS, formatter_class=_FORMATTER, **kwargs)
+    group.add_argument("--stage2-epochs", type=int, metavar="N",
+                       help=f"stage 2 epochs (omitted, and no --stage2-steps: {DistillConfig.PAPER_STAGE2_EPOCHS}, the paper's)")
+    group.add_argument("--stage2-lr", type=float, metavar="LR", help="stage 2 learning rate")
 
 
 def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    from .config import TrainConfig
-
     fields = set(TrainConfig.__dataclass_fields__)
     overrides = {k: v for k, v in vars(args).items() if k in fields}
     for key in ("dataset_args", "val_dataset_args"):
@@ -192,17 +261,13 @@ def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return overrides
 
 
-def config_from_args(args: argparse.Namespace, require_length: bool = True):
+def config_from_args(args: argparse.Namespace, require_length: bool = True) -> TrainConfig:
     """The :class:`~ltnet.train.config.TrainConfig` of parsed training options (``--config``
     file first, then the options given)."""
-    from .config import make_config
-
     return make_config(getattr(args, "config", None), _train_overrides(args), require_length)
 
 
-def _distill_config(args: argparse.Namespace):
-    from .config import DistillConfig, make_distill_config
-
+def _distill_config(args: argparse.Namespace) -> DistillConfig:
     fields = set(DistillConfig.__dataclass_fields__)
     return make_distill_config(getattr(args, "config", None), {k: v for k, v in vars(args).items() if k in fields})
 
@@ -239,7 +304,7 @@ best.pt (best validation EPE), log.csv, val.csv, config.json, summary.json"""
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet train``: train LTNet (one process, or each rank of ``torchrun``)."""
     parser = _new_parser(
-        subparsers, "train", help="train LTNet on a dataset (CPU or GPU, one process or torchrun)",
+        subparsers, "train", reads_config=True, help="train LTNet on a dataset (CPU or GPU, one process or torchrun)",
         description="Train LTNet with Adam on a dataset; resumable, DDP under torchrun (--batch-size is per process).",
         epilog=_TRAIN_EXAMPLES,
     )
@@ -254,7 +319,10 @@ def _print_summary(command: str, summary: dict[str, Any]) -> None:
     if summary["completed"]:
         weights = summary["final_weights"]
         best = summary.get("best")
-        extra = f"; best validation EPE {best['epe']:.3f} at step {best['step']} ({summary['best_weights']})" if best else ""
+        extra = ""
+        if best:  # {<the scorer's name>: value, "step": N}
+            name = next(key for key in best if key != "step")
+            extra = f"; best validation {name.upper()} {best[name]:.3f} at step {best['step']} ({summary['best_weights']})"
         print(f"ltnet {command}: {summary['step']} steps in {summary['elapsed_s']:.1f} s; weights {weights}{extra}")
     else:
         print(f"ltnet {command}: stopped at step {summary['step']} of {summary['total_steps']}; resume with --resume "
@@ -280,25 +348,25 @@ def run_train(args: argparse.Namespace) -> int:
 
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet evaluate``: metrics of a weights file on a dataset."""
-    parser = subparsers.add_parser(
-        "evaluate", help="EPE, bad-1/2/3, D1 (Spring: 1px, D1, Abs) of weights on a dataset",
+    parser = _new_parser(
+        subparsers, "evaluate", reads_config=False, help="EPE, bad-1/2/3, D1 (Spring: 1px, D1, Abs) of weights on a dataset",
         description="Evaluate weights (ltnet's final.pt / last.pt / best.pt, or a published checkpoint) on full\n"
         "frames: prints the metrics table; --json writes per-image and mean metrics.",
         epilog="example:\n  ltnet evaluate --dataset list --list val.txt --data-root data --weights runs/mine/final.pt --max-disp 192",
-        formatter_class=_FORMATTER,
     )
     _add_data_options(parser, required=True)
     parser.add_argument("--weights", required=True, metavar="PATH", help="the checkpoint")
-    parser.add_argument("--max-disp", type=int, default=192, metavar="D", help="disparity range, a multiple of 32 (default: 192)")
+    parser.add_argument("--max-disp", type=int, default=_CONFIG_DEFAULTS["max_disp"], metavar="D",
+                        help=f"disparity range, a multiple of {DISP_MULTIPLE}")
     parser.add_argument("--json", type=Path, metavar="PATH", help="write per-image and mean metrics as JSON")
     parser.add_argument("--per-image", action="store_true", help="a table row per pair")
-    parser.add_argument("--include-water", action="store_true", help="score water pixels too (default: excluded)")
+    parser.add_argument("--include-water", action="store_true", help="score water pixels too (they are excluded otherwise)")
     parser.add_argument("--all-disparities", action="store_true", help="score ground truth >= max-disp too")
-    parser.add_argument("--metrics", choices=("default", "spring"), help="table columns (default: by dataset)")
+    parser.add_argument("--metrics", choices=_METRIC_TABLES, help="table columns (omitted: by dataset)")
     parser.add_argument("--limit", type=int, metavar="N", help="the first N pairs only")
-    parser.add_argument("--workers", type=int, default=0, metavar="N", help="DataLoader workers (default: 0)")
-    parser.add_argument("--threads", type=int, metavar="N", help="torch threads")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="default: auto")
+    parser.add_argument("--workers", type=int, default=_CONFIG_DEFAULTS["workers"], metavar="N", help="DataLoader workers")
+    parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")
+    parser.add_argument("--device", choices=DEVICES, default=_CONFIG_DEFAULTS["device"], help="auto: CUDA when available")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     parser.set_defaults(handler=run_evaluate)
     return parser
@@ -341,7 +409,7 @@ def _evaluate(args: argparse.Namespace, kwargs: dict[str, Any]):
 def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet distill``: the paper's two-stage distillation."""
     parser = _new_parser(
-        subparsers, "distill", help="two-stage distillation: teacher labels, then ground truth at lr 1e-4",
+        subparsers, "distill", reads_config=True, help="two-stage distillation: teacher labels, then ground truth at lr 1e-4",
         description="Stage 1 trains on dense teacher labels (water removed) into OUT/stage1; stage 2 fine-tunes\n"
         "its best (with validation) or final weights on the ground truth at --stage2-lr into OUT/stage2.\n"
         "All training options apply to both stages (stage 2 replaces lr, length and init).",
@@ -373,23 +441,23 @@ def run_distill(args: argparse.Namespace) -> int:
 
 def add_teacher_labels_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet teacher-labels``: write one teacher disparity per training image."""
-    parser = subparsers.add_parser(
-        "teacher-labels", help="write teacher disparities (LTNet checkpoint, StereoSGBM or a Python function)",
+    parser = _new_parser(
+        subparsers, "teacher-labels", reads_config=False, help="write teacher disparities (LTNet checkpoint, StereoSGBM or a Python function)",
         description="Write OUT/<sample name>.pfm for every pair of a dataset (inf = no label; water removed).\n"
         "--teacher: 'sgbm' (OpenCV StereoSGBM with a left-right check), an LTNet checkpoint file, or\n"
         "module:function taking (left, right) (H, W, 3) float32 RGB in [0, 1] and returning (H, W) disparity.",
         epilog="example:\n  ltnet teacher-labels --dataset usvinland --data-root USVInland --teacher runs/big/final.pt --out labels",
-        formatter_class=_FORMATTER,
     )
     _add_data_options(parser, required=True)
     parser.add_argument("--teacher", required=True, metavar="SPEC", help="sgbm | CHECKPOINT | module:function")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="the label folder")
-    parser.add_argument("--max-disp", type=int, default=192, metavar="D", help="disparity range (default: 192)")
+    parser.add_argument("--max-disp", type=int, default=_CONFIG_DEFAULTS["max_disp"], metavar="D", help="disparity range")
     parser.add_argument("--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)")
     parser.add_argument("--keep-water-labels", dest="exclude_water", action="store_false", help="do not remove water")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing labels (default: skip them)")
-    parser.add_argument("--threads", type=int, metavar="N", help="torch threads")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where an LTNet teacher runs")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing labels (they are skipped otherwise)")
+    parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")
+    parser.add_argument("--device", choices=DEVICES, default=_CONFIG_DEFAULTS["device"],
+                        help="where an LTNet teacher runs (auto: CUDA when available)")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     parser.set_defaults(handler=run_teacher_labels)
     return parser
@@ -399,8 +467,8 @@ def run_teacher_labels(args: argparse.Namespace) -> int:
     """Handler of ``ltnet teacher-labels``."""
     from ltnet.data.datasets import build_dataset
 
-    from .distill import generate_teacher_labels, make_teacher
     from .data import dataset_kwargs
+    from .distill import generate_teacher_labels, make_teacher
 
     _set_threads(args.threads)
     dataset = build_dataset(args.dataset, **dataset_kwargs(args.dataset, args.data_root, args.list_file, dict(args.dataset_args or [])))
@@ -419,7 +487,7 @@ def run_teacher_labels(args: argparse.Namespace) -> int:
 def add_cross_validate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet cross-validate``: k-fold training and evaluation (the paper's USVInland protocol)."""
     parser = _new_parser(
-        subparsers, "cross-validate", help="k-fold cross-validation: train on k-1 folds, evaluate the held-out one, average",
+        subparsers, "cross-validate", reads_config=True, help="k-fold cross-validation: train on k-1 folds, evaluate the held-out one, average",
         description="Split the dataset into --folds random folds (or use --fold-lists), train each fold into\n"
         "OUT/fold_<i> (with --teacher-labels: the two-stage distillation), evaluate on the held-out pairs,\n"
         "print one row per fold and the mean; OUT/cross_validation.json holds everything.",
@@ -428,8 +496,8 @@ def add_cross_validate_parser(subparsers: argparse._SubParsersAction) -> argpars
     )
     _add_training_options(parser)
     folds = parser.add_argument_group("folds")
-    folds.add_argument("--folds", type=int, default=5, metavar="K", help="number of folds (default: 5)")
-    folds.add_argument("--fold-seed", type=int, default=0, help="seed of the random split (default: 0)")
+    folds.add_argument("--folds", type=int, default=CROSS_VALIDATION_FOLDS, metavar="K", help="number of folds")
+    folds.add_argument("--fold-seed", type=int, default=CROSS_VALIDATION_SEED, help="seed of the random split")
     folds.add_argument("--fold-lists", nargs=2, metavar=("TRAIN", "VAL"),
                        help="list-file patterns with {k} (1..K) instead of the random split, e.g. train_{k}.txt val_{k}.txt")
     _add_distill_options(parser, required=False)
@@ -440,8 +508,6 @@ def add_cross_validate_parser(subparsers: argparse._SubParsersAction) -> argpars
 def run_cross_validate(args: argparse.Namespace) -> int:
     """Handler of ``ltnet cross-validate``."""
     from .evaluate import cross_validate
-
-    from .config import load_toml
 
     file_distill = load_toml(args.config).get("distill", {}) if getattr(args, "config", None) else {}
     wants_distill = bool(getattr(args, "teacher_labels", None) or (isinstance(file_distill, dict) and file_distill.get("teacher_labels")))

@@ -41,6 +41,9 @@ __all__ = [
     "DistillConfig",
     "SCHEDULES",
     "ADAM_BETAS",
+    "DEVICES",
+    "CROSS_VALIDATION_FOLDS",
+    "CROSS_VALIDATION_SEED",
     "load_toml",
     "make_config",
     "make_distill_config",
@@ -61,7 +64,11 @@ SCHEDULES: dict[str, dict[str, Any]] = {
 
 # The paper's optimiser: Adam with beta1 = 0.9, beta2 = 0.999.
 ADAM_BETAS = (0.9, 0.999)
+# Where training runs: "auto" is CUDA when available.
 DEVICES = ("auto", "cpu", "cuda")
+# k-fold cross-validation: the paper's USVInland protocol uses 5 random folds.
+CROSS_VALIDATION_FOLDS = 5
+CROSS_VALIDATION_SEED = 0
 
 
 @dataclass

@@ -27,6 +27,8 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from ltnet.model.constants import pad_to_network
 from ltnet.metrics import TABLE_COLUMNS, MetricAccumulator, mean_metrics
 
+from .config import CROSS_VALIDATION_FOLDS, CROSS_VALIDATION_SEED
+
 __all__ = [
     "EvaluationResult",
     "CrossValidationResult",
@@ -268,8 +270,8 @@ def _fold_indices(n: int, k: int, seed: int) -> list[list[int]]:
 
 def cross_validate(
     config: Any,
-    folds: int = 5,
-    fold_seed: int = 0,
+    folds: int = CROSS_VALIDATION_FOLDS,
+    fold_seed: int = CROSS_VALIDATION_SEED,
     distill: Any = None,
     fold_lists: tuple[str, str] | None = None,
     progress: bool = False,

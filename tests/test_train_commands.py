@@ -1,0 +1,129 @@
+"""The training commands' parsers: one help convention (defaults appended from where they are
+defined, never written by hand), choices from their homes, and config-file values that stand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import pytest
+
+from ltnet.model.constants import PRECISIONS, WARP_ROUNDINGS
+from ltnet.train import commands
+from ltnet.train.config import DEVICES, SCHEDULES, DistillConfig, TrainConfig
+
+ADDERS = {
+    "train": commands.add_train_parser,
+    "evaluate": commands.add_evaluate_parser,
+    "distill": commands.add_distill_parser,
+    "teacher-labels": commands.add_teacher_labels_parser,
+    "cross-validate": commands.add_cross_validate_parser,
+}
+
+
+def build() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    parser = argparse.ArgumentParser(prog="ltnet")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    return parser, {name: add(subparsers) for name, add in ADDERS.items()}
+
+
+def option(parser: argparse.ArgumentParser, flag: str) -> argparse.Action:
+    return next(a for a in parser._actions if flag in a.option_strings)
+
+
+def help_lines(parser: argparse.ArgumentParser, monkeypatch) -> dict[str, str]:
+    """Each option's help entry as one line (a wide terminal; a long invocation's help, which
+    argparse puts on the next lines, joined to it), by its first flag."""
+    monkeypatch.setenv("COLUMNS", "1000")
+    lines: dict[str, str] = {}
+    current = None
+    for line in parser.format_help().splitlines():
+        words = line.split()
+        if words and words[0].startswith("--") and line.startswith("  ") and words[0].rstrip(",") not in lines:
+            current = words[0].rstrip(",")  # the first time: later ones are the epilog's examples
+            lines[current] = line.strip()
+        elif current is not None and words and line.startswith(" " * 6):
+            lines[current] += " " + line.strip()
+        else:
+            current = None
+    return lines
+
+
+def shown(value) -> str:
+    if isinstance(value, tuple):
+        return " ".join(shown(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def test_no_help_text_writes_a_default_by_hand():
+    _, parsers = build()
+    for name, parser in parsers.items():
+        for action in parser._actions:
+            assert "(default:" not in (action.help or ""), f"ltnet {name} {action.option_strings}"
+
+
+@pytest.mark.parametrize("command", ["train", "distill", "cross-validate"])
+def test_training_options_show_the_config_dataclass_defaults(command, monkeypatch):
+    _, parsers = build()
+    lines = help_lines(parsers[command], monkeypatch)
+    defaults = {f.name: f.default for c in (TrainConfig, DistillConfig) for f in dataclasses.fields(c)}
+    checked = 0
+    for action in parsers[command]._actions:
+        default = defaults.get(action.dest, dataclasses.MISSING)
+        if action.nargs == 0 or default in (None, dataclasses.MISSING):
+            continue
+        assert lines[action.option_strings[0]].endswith(f"(default: {shown(default)})"), action.option_strings
+        checked += 1
+    assert checked >= 20
+    assert lines["--crop"].endswith("(default: 256 512)") and lines["--lr"].endswith("(default: 0.001)")
+
+
+def test_options_without_a_config_field_show_their_own_default(monkeypatch):
+    _, parsers = build()
+    lines = help_lines(parsers["cross-validate"], monkeypatch)
+    assert lines["--folds"].endswith("(default: 5)") and lines["--fold-seed"].endswith("(default: 0)")
+    assert lines["--grad-clip"].endswith("(omitted: no clipping)")  # a None default: what omitting it does
+
+
+def test_evaluate_and_teacher_labels_defaults_are_the_training_ones():
+    parser, _ = build()
+    args = parser.parse_args(["evaluate", "--dataset", "list", "--weights", "w.pt"])
+    assert (args.max_disp, args.workers, args.device) == (TrainConfig.max_disp, TrainConfig.workers, TrainConfig.device)
+    args = parser.parse_args(["teacher-labels", "--dataset", "list", "--teacher", "sgbm", "--out", "labels"])
+    assert (args.max_disp, args.device) == (TrainConfig.max_disp, TrainConfig.device)
+
+
+def test_an_option_left_out_keeps_the_config_file_value_and_one_given_wins(tmp_path):
+    toml = tmp_path / "run.toml"
+    toml.write_text('dataset = "synthetic"\nsteps = 10\nbatch_size = 4\nlr = 2e-3\ncrop = [64, 128]\nmax_disp = 32\n')
+    parser, _ = build()
+    config = commands.config_from_args(parser.parse_args(["train", "--config", str(toml), "--steps", "3"]))
+    assert (config.steps, config.batch_size, config.lr) == (3, 4, 2e-3)
+    # Given on the command line, even the dataclass default wins over the file.
+    config = commands.config_from_args(parser.parse_args(["train", "--config", str(toml), "--batch-size", "8"]))
+    assert config.batch_size == 8 == TrainConfig.batch_size
+
+
+def test_choices_come_from_their_homes():
+    from ltnet.data.datasets import DATASETS
+    from ltnet.metrics import TABLE_COLUMNS
+
+    _, parsers = build()
+    assert tuple(option(parsers["train"], "--warp-rounding").choices) == WARP_ROUNDINGS
+    assert tuple(option(parsers["train"], "--precision").choices) == PRECISIONS
+    assert tuple(option(parsers["train"], "--schedule").choices) == tuple(SCHEDULES)
+    for name in ("train", "evaluate", "teacher-labels"):
+        assert tuple(option(parsers[name], "--device").choices) == DEVICES
+    # Those two live in modules that import torch: the parser keeps a copy, checked here.
+    assert tuple(option(parsers["evaluate"], "--metrics").choices) == tuple(TABLE_COLUMNS)
+    listed = option(parsers["train"], "--dataset").help.split(", ")
+    assert sorted(listed) == sorted(DATASETS)
+
+
+def test_schedule_help_describes_the_presets_from_their_table(monkeypatch):
+    _, parsers = build()
+    line = help_lines(parsers["train"], monkeypatch)["--schedule"]
+    for name, preset in SCHEDULES.items():
+        if "epochs" in preset:
+            assert f"{name}: {preset['epochs']} epochs, lr x {preset['gamma']:g}" in line
