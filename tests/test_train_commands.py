@@ -1,11 +1,15 @@
 """The training commands' parsers: one help convention (defaults appended from where they are
-defined, never written by hand), choices from their homes, and config-file values that stand.
+defined, never written by hand), choices from their homes, config-file values that stand, and
+no torch at import.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import subprocess
+import sys
+import textwrap
 
 import pytest
 
@@ -54,6 +58,18 @@ def shown(value) -> str:
     if isinstance(value, tuple):
         return " ".join(shown(v) for v in value)
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def test_importing_the_commands_and_the_package_imports_no_torch():
+    code = textwrap.dedent("""
+        import sys
+        import ltnet.train, ltnet.train.commands
+        ltnet.train.TrainConfig
+        print("torch" in sys.modules)
+    """)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"
 
 
 def test_no_help_text_writes_a_default_by_hand():

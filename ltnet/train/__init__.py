@@ -1,44 +1,69 @@
-"""Training: the loss, the trainer (Adam, the loop, DDP) and its parts, configuration,
-evaluation and cross-validation, and the two-stage distillation.
+"""Training: the loss, the trainer and its parts, configuration, evaluation and cross-validation,
+and the two-stage distillation.
 
-Submodules: :mod:`~ltnet.train.losses`, :mod:`~ltnet.train.trainer`, :mod:`~ltnet.train.objectives`,
-:mod:`~ltnet.train.scorers`, :mod:`~ltnet.train.distributed`, :mod:`~ltnet.train.data`,
-:mod:`~ltnet.train.schedules`, :mod:`~ltnet.train.checkpoints`, :mod:`~ltnet.train.run_log`,
-:mod:`~ltnet.train.config`, :mod:`~ltnet.train.evaluate`, :mod:`~ltnet.train.distill`,
-:mod:`~ltnet.train.commands` (the ``ltnet train / evaluate / distill / teacher-labels /
-cross-validate`` commands).
+Submodules:
+
+- :mod:`~ltnet.train.config`: :class:`TrainConfig` / :class:`DistillConfig`, TOML files;
+- :mod:`~ltnet.train.losses`: :class:`LTNetLoss`, the paper's loss;
+- :mod:`~ltnet.train.trainer`: :class:`Trainer` (Adam, the loop, DDP, signals) and :func:`build_model`;
+- :mod:`~ltnet.train.objectives`: what the trainer minimises (:class:`SupervisedObjective`);
+- :mod:`~ltnet.train.scorers`: how it validates and keeps ``best.pt`` (:class:`DisparityScorer`);
+- :mod:`~ltnet.train.distributed`: the torchrun process group and the device;
+- :mod:`~ltnet.train.data`: the training and validation sets and their seeded order;
+- :mod:`~ltnet.train.schedules`: learning-rate schedules;
+- :mod:`~ltnet.train.checkpoints`: the checkpoint files, their format, resuming;
+- :mod:`~ltnet.train.run_log`: ``log.csv``, ``val.csv``, JSON files, progress bar, TensorBoard;
+- :mod:`~ltnet.train.evaluate`: evaluation and k-fold cross-validation;
+- :mod:`~ltnet.train.distill`: teacher labels and the two-stage distillation;
+- :mod:`~ltnet.train.commands`: the ``ltnet train / evaluate / distill / teacher-labels /
+  cross-validate`` commands.
+
+The names below are imported on first use, so the command line can build its parsers from
+:mod:`~ltnet.train.commands` without importing torch.
 """
 
-from .config import DistillConfig, TrainConfig, make_config, make_distill_config
-from .distill import TeacherLabelDataset, generate_teacher_labels, make_teacher, run_distillation, sgbm_disparity
-from .evaluate import CrossValidationResult, EvaluationResult, cross_validate, evaluate, evaluate_model
-from .losses import LOSS_WEIGHTS, OUTPUT_NAMES, LTNetLoss
-from .objectives import Objective, SupervisedObjective
-from .scorers import DisparityScorer, Scorer
-from .trainer import Trainer, build_model
+from __future__ import annotations
 
-__all__ = [
-    "TrainConfig",
-    "DistillConfig",
-    "make_config",
-    "make_distill_config",
-    "LTNetLoss",
-    "LOSS_WEIGHTS",
-    "OUTPUT_NAMES",
-    "Trainer",
-    "build_model",
-    "Objective",
-    "SupervisedObjective",
-    "Scorer",
-    "DisparityScorer",
-    "EvaluationResult",
-    "CrossValidationResult",
-    "evaluate",
-    "evaluate_model",
-    "cross_validate",
-    "TeacherLabelDataset",
-    "generate_teacher_labels",
-    "make_teacher",
-    "sgbm_disparity",
-    "run_distillation",
-]
+import importlib
+from typing import Any
+
+# name -> submodule that defines it. The function ``evaluate`` is not among them: the name is
+# the submodule :mod:`ltnet.train.evaluate` (use ``ltnet.train.evaluate.evaluate``).
+_EXPORTS = {
+    "TrainConfig": "config",
+    "DistillConfig": "config",
+    "make_config": "config",
+    "make_distill_config": "config",
+    "LTNetLoss": "losses",
+    "LOSS_WEIGHTS": "losses",
+    "OUTPUT_NAMES": "losses",
+    "Trainer": "trainer",
+    "build_model": "trainer",
+    "Objective": "objectives",
+    "SupervisedObjective": "objectives",
+    "Scorer": "scorers",
+    "DisparityScorer": "scorers",
+    "EvaluationResult": "evaluate",
+    "CrossValidationResult": "evaluate",
+    "evaluate_model": "evaluate",
+    "cross_validate": "evaluate",
+    "TeacherLabelDataset": "distill",
+    "generate_teacher_labels": "distill",
+    "make_teacher": "distill",
+    "sgbm_disparity": "distill",
+    "run_distillation": "distill",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
