@@ -14,6 +14,8 @@ Attributes the trainer reads:
 
 Example: score by a held-out loss (what a self-supervised adaptation keeps its best weights by)::
 
+    from torch.utils.data import default_collate
+
     class HeldOutLoss(Scorer):
         name = "loss"
         columns = scalars = ("loss",)
@@ -23,7 +25,7 @@ Example: score by a held-out loss (what a self-supervised adaptation keeps its b
 
         @torch.no_grad()
         def __call__(self, model, dataset, device):
-            model.eval()
+            model.train(self.objective.train_mode)
             losses = [float(self.objective(model, default_collate([dataset[i]]))[0]) for i in range(len(dataset))]
             return {"loss": sum(losses) / len(losses)}
 """
