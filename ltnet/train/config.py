@@ -40,6 +40,10 @@ __all__ = [
     "TrainConfig",
     "DistillConfig",
     "SCHEDULES",
+    "ADAM_BETAS",
+    "DEVICES",
+    "CROSS_VALIDATION_FOLDS",
+    "CROSS_VALIDATION_SEED",
     "load_toml",
     "make_config",
     "make_distill_config",
@@ -58,12 +62,18 @@ SCHEDULES: dict[str, dict[str, Any]] = {
     "usvinland": {"epochs": 600, "milestones": (300,), "gamma": 0.1},
 }
 
+# The paper's optimiser: Adam with beta1 = 0.9, beta2 = 0.999.
+ADAM_BETAS = (0.9, 0.999)
+# Where training runs: "auto" is CUDA when available.
 DEVICES = ("auto", "cpu", "cuda")
+# k-fold cross-validation: the paper's USVInland protocol uses 5 random folds.
+CROSS_VALIDATION_FOLDS = 5
+CROSS_VALIDATION_SEED = 0
 
 
 @dataclass
 class TrainConfig:
-    """Everything a training run needs (see :class:`ltnet.train.loop.Trainer`).
+    """Everything a training run needs (see :class:`ltnet.train.trainer.Trainer`).
 
     Attributes:
         dataset: dataset name for :func:`ltnet.data.datasets.build_dataset` ("list",

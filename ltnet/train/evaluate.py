@@ -27,6 +27,8 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from ltnet.model.constants import pad_to_network
 from ltnet.metrics import TABLE_COLUMNS, MetricAccumulator, mean_metrics
 
+from .config import CROSS_VALIDATION_FOLDS, CROSS_VALIDATION_SEED
+
 __all__ = [
     "EvaluationResult",
     "CrossValidationResult",
@@ -195,9 +197,9 @@ def build_eval_dataset(
     from ltnet.data.datasets import build_dataset
     from ltnet.data.transforms import eval_transform
 
-    from .loop import _dataset_kwargs
+    from .data import dataset_kwargs
 
-    return build_dataset(dataset, transform=eval_transform(), **_dataset_kwargs(dataset, data_root, list_file, dataset_args or {}))
+    return build_dataset(dataset, transform=eval_transform(), **dataset_kwargs(dataset, data_root, list_file, dataset_args or {}))
 
 
 def evaluate(
@@ -268,8 +270,8 @@ def _fold_indices(n: int, k: int, seed: int) -> list[list[int]]:
 
 def cross_validate(
     config: Any,
-    folds: int = 5,
-    fold_seed: int = 0,
+    folds: int = CROSS_VALIDATION_FOLDS,
+    fold_seed: int = CROSS_VALIDATION_SEED,
     distill: Any = None,
     fold_lists: tuple[str, str] | None = None,
     progress: bool = False,
@@ -296,7 +298,9 @@ def cross_validate(
     from ltnet.inference import load_model
 
     from .distill import TeacherLabelDataset, run_distillation
-    from .loop import DistributedContext, Trainer, build_train_dataset, make_train_transform
+    from .data import build_train_dataset, make_train_transform
+    from .distributed import DistributedContext
+    from .trainer import Trainer
 
     out = Path(config.out)
     results: list[EvaluationResult] = []
