@@ -7,39 +7,28 @@ importing torch (the command line builds its parsers from it).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .._lazy import lazy_exports
 
 # name -> submodule that defines it
 _EXPORTS = {
-    "LTNet": "ltnet",
-    "load_model": "loading",
-    "load_weights_into": "loading",
-    "default_weights_available": "loading",
-    "NoDefaultWeightsWarning": "loading",
-    "PreliminaryWeightsWarning": "loading",
-    "MobileNetV2Backbone": "backbone",
-    "imagenet_state_dict_to_backbone": "backbone",
-    "load_imagenet_weights": "backbone",
-    "optimize_for_inference": "optimize",
-    "SIZE_MULTIPLE": "constants",
-    "DISP_MULTIPLE": "constants",
-    "WARP_ROUNDINGS": "constants",
-    "PRECISIONS": "constants",
-    "IMAGENET_MEAN": "constants",
-    "IMAGENET_STD": "constants",
+    "LTNet": ".ltnet",
+    "load_model": ".loading",
+    "load_weights_into": ".loading",
+    "default_weights_available": ".loading",
+    "NoDefaultWeightsWarning": ".loading",
+    "PreliminaryWeightsWarning": ".loading",
+    "MobileNetV2Backbone": ".backbone",
+    "imagenet_state_dict_to_backbone": ".backbone",
+    "load_imagenet_weights": ".backbone",
+    "optimize_for_inference": ".optimize",
+    "SIZE_MULTIPLE": ".constants",
+    "DISP_MULTIPLE": ".constants",
+    "WARP_ROUNDINGS": ".constants",
+    "PRECISIONS": ".constants",
+    "IMAGENET_MEAN": ".constants",
+    "IMAGENET_STD": ".constants",
 }
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
