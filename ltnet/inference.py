@@ -26,6 +26,7 @@ import torch.nn as nn
 from torch.nn.modules.conv import _ConvNd
 
 from .model.constants import (
+    DEFAULT_MAX_DISP,
     IMAGENET_MEAN,
     IMAGENET_STD,
     PRECISIONS,
@@ -167,7 +168,7 @@ class StereoMatcher:
         self,
         weights: WeightsLike = None,
         *,
-        max_disp: int = 192,
+        max_disp: int = DEFAULT_MAX_DISP,
         precision: str = "fp32",
         threads: int | None = None,
         optimize: bool = True,

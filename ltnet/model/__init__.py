@@ -23,6 +23,7 @@ _EXPORTS = {
     "optimize_for_inference": ".optimize",
     "SIZE_MULTIPLE": ".constants",
     "DISP_MULTIPLE": ".constants",
+    "DEFAULT_MAX_DISP": ".constants",
     "WARP_ROUNDINGS": ".constants",
     "PRECISIONS": ".constants",
     "IMAGENET_MEAN": ".constants",

@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 __all__ = [
     "SIZE_MULTIPLE",
     "DISP_MULTIPLE",
+    "DEFAULT_MAX_DISP",
     "COST_SCALE",
     "TOP_K",
     "WARP_ROUNDINGS",
@@ -33,6 +34,8 @@ __all__ = [
 SIZE_MULTIPLE = 32
 # max_disp / 4 bins are halved three times by the hourglass: max_disp must be a multiple of 32.
 DISP_MULTIPLE = 32
+# The disparity search range in pixels when none is given (the usual one for SceneFlow and KITTI).
+DEFAULT_MAX_DISP = 192
 # The cost volume and the LRR work at 1/4 of the image resolution.
 COST_SCALE = 4
 # The LRR's forward warp rounds its target column to the nearest one (ours) or down ("floor":

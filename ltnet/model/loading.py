@@ -16,7 +16,7 @@ from typing import Any, Union
 import torch
 
 from . import checkpoint as ckpt
-from .constants import WARP_ROUNDINGS, check_max_disp
+from .constants import DEFAULT_MAX_DISP, WARP_ROUNDINGS, check_max_disp
 from .ltnet import LTNet
 
 __all__ = [
@@ -89,7 +89,7 @@ def _read(weights: str | os.PathLike | Mapping[str, Any], what: str) -> tuple[di
 def load_model(
     weights: WeightsLike = None,
     *,
-    max_disp: int = 192,
+    max_disp: int = DEFAULT_MAX_DISP,
     warp_rounding: str | None = None,
     reference_ops: bool = False,
     kind: str = "auto",
