@@ -23,6 +23,10 @@ _EXPORTS = {
     "StereoMatcher": "ltnet.inference",
     "load_demo_pair": "ltnet.inference",
     "runtime_info": "ltnet.inference",
+    # prediction I/O
+    "Calibration": "ltnet.io.calibration",
+    "read_calibration": "ltnet.io.calibration",
+    "depth_from_disparity": "ltnet.io.calibration",
     # the network and its weights
     "LTNet": "ltnet.model.ltnet",
     "load_model": "ltnet.model.loading",
@@ -33,10 +37,9 @@ _EXPORTS = {
     # results
     "disparity_metrics": "ltnet.metrics",
     "colorize_disparity": "ltnet.visualize",
-    "depth_from_disparity": "ltnet.visualize",
     "export_onnx": "ltnet.export",
 }
-_SUBMODULES = ("ops", "model", "data", "train", "inference", "metrics", "visualize", "export", "cli")
+_SUBMODULES = ("ops", "model", "data", "train", "inference", "io", "metrics", "visualize", "export", "cli")
 
 __all__ = ["__version__", *_EXPORTS, *_SUBMODULES]
 

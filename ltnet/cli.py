@@ -159,7 +159,7 @@ def _calibration(
 ) -> dict[str, float] | None:
     """Focal, baseline (m), doffs, cx, cy from --calib or --focal/--baseline, else ``default``."""
     if args.calib is not None:
-        from .data.formats import read_middlebury_calib
+        from .io.calibration import read_middlebury_calib
 
         calib = read_middlebury_calib(args.calib)
         size = (calib.get("height"), calib.get("width"))
@@ -220,12 +220,8 @@ def _write_outputs(
     import numpy as np
 
     from .data.formats import write_kitti_disparity, write_pfm
-    from .visualize import (
-        depth_from_disparity,
-        point_cloud_from_depth,
-        write_disparity_png,
-        write_ply,
-    )
+    from .io.calibration import depth_from_disparity, point_cloud_from_depth
+    from .visualize import write_disparity_png, write_ply
 
     for path in (png_path, *paths.values()):
         path.parent.mkdir(parents=True, exist_ok=True)

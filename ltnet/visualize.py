@@ -1,8 +1,8 @@
-"""Looking at disparities: colour-mapped PNGs, depth from disparity, coloured PLY point clouds.
+"""Looking at disparities: colour-mapped PNGs and coloured PLY point clouds.
 
-Shape letters: H x W image size, N points. Disparity is in pixels of the left view; depth is in
-the unit of the baseline (metres in the CLI). Camera frame of the point clouds: OpenCV's, x to
-the right, y down, z forward (the left camera's optical axis).
+Shape letters: H x W image size, N points. Disparity is in pixels of the left view. Depth and
+the 3-D points come from a calibration (:mod:`ltnet.io.calibration`); every prediction output
+kind is written by :mod:`ltnet.io.outputs`.
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ __all__ = [
     "COLOR_PERCENTILE",
     "colorize_disparity",
     "write_disparity_png",
-    "depth_from_disparity",
-    "point_cloud_from_depth",
     "write_ply",
 ]
 
@@ -95,81 +93,6 @@ def write_disparity_png(
     rgb = colorize_disparity(disp, vmax=vmax, colormap=colormap)
     if not cv2.imwrite(os.fspath(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
         raise OSError(f"write_disparity_png: cannot write {path}")
-
-
-def depth_from_disparity(
-    disp: np.ndarray, focal: float, baseline: float, doffs: float = 0.0
-) -> np.ndarray:
-    """Depth of each pixel of a rectified pair: ``baseline * focal / (disp + doffs)``.
-
-    Args:
-        disp: (H, W) disparity in pixels of the left view.
-        focal: focal length in pixels (> 0).
-        baseline: distance between the camera centres (> 0), in the unit wanted for depth.
-        doffs: x-difference of the principal points, ``cx_right - cx_left`` in pixels (Middlebury's
-            ``doffs``); 0 for images rectified to a common principal point. Default: 0.
-
-    Returns:
-        (H, W) float32 depth in the unit of ``baseline``; ``inf`` where ``disp + doffs <= 0``
-        (at or beyond infinity), NaN where ``disp`` is not finite.
-    """
-    disp = _check_disparity("depth_from_disparity", disp)
-    for name, value in (("focal", focal), ("baseline", baseline)):
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"depth_from_disparity: {name} must be a positive number, got {value}")
-    if not np.isfinite(doffs):
-        raise ValueError(f"depth_from_disparity: doffs must be finite, got {doffs}")
-    shifted = disp.astype(np.float64) + doffs
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.where(shifted > 0, baseline * focal / shifted, np.inf)
-    depth[~np.isfinite(disp)] = np.nan
-    return depth.astype(np.float32)
-
-
-def point_cloud_from_depth(
-    depth: np.ndarray,
-    focal: float,
-    cx: float,
-    cy: float,
-    image: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Back-project every pixel with a finite positive depth to a 3-D point (pinhole camera).
-
-    ``x = (u - cx) * z / focal``, ``y = (v - cy) * z / focal``, ``z = depth`` (OpenCV frame).
-
-    Args:
-        depth: (H, W) depth, e.g. from :func:`depth_from_disparity`; pixels whose depth is not
-            finite or not > 0 are skipped.
-        focal: focal length in pixels (the same for x and y, as after rectification).
-        cx: principal point column in pixels.
-        cy: principal point row in pixels.
-        image: optional (H, W, 3) or (H, W) colours of the pixels: uint8, or float in [0, 1].
-
-    Returns:
-        (points, colors): (N, 3) float32 in the unit of depth, and (N, 3) uint8 RGB (None
-        without ``image``), in row-major pixel order.
-    """
-    depth = np.asarray(depth, dtype=np.float32)
-    if depth.ndim != 2:
-        raise ValueError(f"point_cloud_from_depth: depth must be (H, W), got shape {depth.shape}")
-    if not (np.isfinite(focal) and focal > 0):
-        raise ValueError(f"point_cloud_from_depth: focal must be a positive number, got {focal}")
-    valid = np.isfinite(depth) & (depth > 0)
-    v, u = np.nonzero(valid)
-    z = depth[valid]
-    points = np.stack([(u - cx) * z / focal, (v - cy) * z / focal, z], axis=1).astype(np.float32)
-    if image is None:
-        return points, None
-    image = np.asarray(image)
-    if image.shape[:2] != depth.shape:
-        raise ValueError(
-            f"point_cloud_from_depth: image must be {depth.shape} [x 3] like depth, got {image.shape}"
-        )
-    if image.ndim == 2:
-        image = image[..., None].repeat(3, axis=2)
-    if image.dtype != np.uint8:
-        image = np.round(np.clip(image, 0.0, 1.0) * _UINT8_MAX).astype(np.uint8)
-    return points, np.ascontiguousarray(image[valid][:, :3])
 
 
 def write_ply(

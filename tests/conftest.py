@@ -37,6 +37,15 @@ def shared_dir() -> Path:
     return path
 
 
+@pytest.fixture
+def samples(shared_dir: Path) -> Path:
+    """The shared sample files (SceneFlow, Middlebury 2014, ... excerpts): shared/data/samples."""
+    path = shared_dir / "data" / "samples"
+    if not path.is_dir():
+        pytest.skip(f"sample data folder not found at {path}")
+    return path
+
+
 @pytest.fixture(params=FULL_PRECISION_DTYPES, ids=_dtype_id)
 def dtype(request) -> torch.dtype:
     """float32 and float64: the dtypes results are compared in to float error."""

@@ -320,17 +320,9 @@ class TestVisualize:
         np.testing.assert_array_equal(rgb[0, 990], rgb[0, -1])
         assert not (rgb[0, 500] == rgb[0, -1]).all()
 
-    def test_depth_is_inf_at_or_beyond_infinity_and_nan_where_unknown(self):
-        from ltnet.visualize import depth_from_disparity
-
-        depth = depth_from_disparity(np.array([[2.0, 0.0, -1.0, np.nan]]), focal=10.0, baseline=0.5)
-        np.testing.assert_array_equal(depth[0, :3], [2.5, np.inf, np.inf])
-        assert np.isnan(depth[0, 3])
-        with pytest.raises(ValueError, match="focal must be a positive number"):
-            depth_from_disparity(np.ones((2, 2)), focal=0.0, baseline=1.0)
-
     def test_empty_point_cloud_writes_a_valid_ply(self, tmp_path):
-        from ltnet.visualize import point_cloud_from_depth, write_ply
+        from ltnet.io.calibration import point_cloud_from_depth
+        from ltnet.visualize import write_ply
 
         points, colors = point_cloud_from_depth(
             np.full((2, 3), np.inf), 10.0, 1.0, 1.0, np.zeros((2, 3, 3), np.uint8)

@@ -3,8 +3,6 @@ Middlebury 2014), small files written in the exact format otherwise."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
@@ -17,7 +15,6 @@ from ltnet.data.formats import (
     read_image,
     read_kitti_disparity,
     read_mask_png,
-    read_middlebury_calib,
     read_middlebury_disparity,
     read_pfm,
     read_spring_disparity,
@@ -27,16 +24,9 @@ from ltnet.data.formats import (
     write_spring_disparity,
     write_usvinland_disparity,
 )
+from ltnet.io.calibration import read_middlebury_calib
 
 SCENEFLOW_FRAME = "A-0032-0006"
-
-
-@pytest.fixture
-def samples(shared_dir: Path) -> Path:
-    path = shared_dir / "data" / "samples"
-    if not path.is_dir():
-        pytest.skip(f"sample data folder not found at {path}")
-    return path
 
 
 def _pfm_bytes(array: np.ndarray, magic: bytes, scale: float, header_sep: bytes = b"\n") -> bytes:
@@ -135,29 +125,6 @@ class TestMiddlebury:
         calib = read_middlebury_calib(folder / "calib.txt")
         # calib.txt's vmin / vmax bound the ground truth.
         assert calib["vmin"] - 1 <= disp[valid].min() and disp[valid].max() <= calib["vmax"] + 1
-
-    def test_parses_motorcycle_calib(self, samples):
-        calib = read_middlebury_calib(samples / "middlebury2014" / "trainingQ" / "Motorcycle" / "calib.txt")
-        assert calib["focal"] == pytest.approx(999.421)
-        assert calib["baseline"] == pytest.approx(193.001)
-        assert calib["baseline_m"] == pytest.approx(0.193001)
-        assert calib["doffs"] == pytest.approx(32.778)
-        assert calib["ndisp"] == 70 and isinstance(calib["ndisp"], int)
-        assert (calib["width"], calib["height"]) == (741, 497)
-        assert calib["cam1"].shape == (3, 3) and calib["cam1"][0, 2] == pytest.approx(326.96)
-        assert (calib["cx"], calib["cy"]) == (pytest.approx(294.182), pytest.approx(252.932))
-
-    def test_calib_raises_naming_the_file_on_bad_matrix(self, tmp_path):
-        path = tmp_path / "calib.txt"
-        path.write_text("cam0=[1 0 2; 0 1]\nbaseline=100\n")
-        with pytest.raises(DataFormatError, match=r"calib.txt:1: cam0 must be a 3x3 matrix"):
-            read_middlebury_calib(path)
-
-    def test_calib_raises_when_baseline_missing(self, tmp_path):
-        path = tmp_path / "calib.txt"
-        path.write_text("cam0=[1 0 2; 0 1 3; 0 0 1]\n")
-        with pytest.raises(DataFormatError, match="no 'baseline=' line"):
-            read_middlebury_calib(path)
 
     def test_reads_nocc_mask_values(self, samples):
         mask = read_mask_png(samples / "middlebury2014" / "trainingQ" / "Motorcycle" / "mask0nocc.png")

@@ -35,14 +35,6 @@ from ltnet.data.formats import (
 H, W = 8, 12  # size of the images the tests write
 
 
-@pytest.fixture
-def samples(shared_dir: Path) -> Path:
-    path = shared_dir / "data" / "samples"
-    if not path.is_dir():
-        pytest.skip(f"sample data folder not found at {path}")
-    return path
-
-
 def _image(path: Path, seed: int = 0, size: tuple[int, int] = (H, W)) -> np.ndarray:
     path.parent.mkdir(parents=True, exist_ok=True)
     image = np.random.default_rng(seed).integers(0, 256, size + (3,), dtype=np.uint8)

@@ -30,7 +30,8 @@ modify a sample in place.
 Modules: :mod:`~ltnet.data.formats` (PFM, KITTI, USVInland, Spring, Middlebury readers and
 writers), :mod:`~ltnet.data.datasets` (SceneFlow, USVInland, Spring, KITTI, Middlebury2014,
 ETH3D, ListFileDataset, build_dataset), :mod:`~ltnet.data.transforms`,
-:mod:`~ltnet.data.synthetic`.
+:mod:`~ltnet.data.synthetic`. Calibration files (``calib.txt``) are read by
+:mod:`ltnet.io.calibration`.
 """
 
 from .datasets import (
@@ -56,7 +57,6 @@ from .formats import (
     read_eth3d_disparity,
     read_image,
     read_kitti_disparity,
-    read_middlebury_calib,
     read_middlebury_disparity,
     read_pfm,
     read_spring_disparity,
@@ -98,7 +98,6 @@ __all__ = [
     "read_spring_disparity",
     "write_spring_disparity",
     "read_middlebury_disparity",
-    "read_middlebury_calib",
     "read_eth3d_disparity",
     # datasets
     "StereoPair",

@@ -1,0 +1,385 @@
+"""Camera calibration of a rectified pair, its file formats, and disparity -> depth -> 3-D points.
+
+Shape letters: H x W image size, N points. Disparity is in pixels of the left view, depth in the
+unit of the baseline (metres for a :class:`Calibration`). Camera frame of the points: OpenCV's,
+x to the right, y down, z forward (the left camera's optical axis).
+
+Calibration files are read by :func:`read_calibration`, which recognises the format by the
+file's content. Formats known so far (:data:`CALIBRATION_FORMATS`):
+
+==========  ===============================================  ===================================
+name        file                                             recognised by
+==========  ===============================================  ===================================
+middlebury  Middlebury 2014 / ETH3D two-view ``calib.txt``   ``key=value`` lines
+==========  ===============================================  ===================================
+
+Adding a format is one reader ``(path) -> Calibration`` and one :class:`CalibrationFormat` entry
+in :data:`CALIBRATION_FORMATS`, whose ``recognises`` looks at the file's first characters.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..data.formats import DataFormatError, _existing
+from ..visualize import _check_disparity
+
+__all__ = [
+    "Calibration",
+    "CalibrationFormat",
+    "CALIBRATION_FORMATS",
+    "read_calibration",
+    "read_middlebury_calib",
+    "depth_from_disparity",
+    "point_cloud_from_depth",
+]
+
+PathLike = str | os.PathLike
+
+_MM_PER_M = 1000.0
+_UINT8_MAX = 255
+# read_calibration shows each format's recogniser this many characters of the file.
+_SNIFF_CHARS = 4096
+
+
+# ---------------------------------------------------------------------------------- geometry
+
+
+def depth_from_disparity(
+    disp: np.ndarray, focal: float, baseline: float, doffs: float = 0.0
+) -> np.ndarray:
+    """Depth of each pixel of a rectified pair: ``baseline * focal / (disp + doffs)``.
+
+    Args:
+        disp: (H, W) disparity in pixels of the left view.
+        focal: focal length in pixels (> 0).
+        baseline: distance between the camera centres (> 0), in the unit wanted for depth.
+        doffs: x-difference of the principal points, ``cx_right - cx_left`` in pixels (Middlebury's
+            ``doffs``); 0 for images rectified to a common principal point. Default: 0.
+
+    Returns:
+        (H, W) float32 depth in the unit of ``baseline``; ``inf`` where ``disp + doffs <= 0``
+        (at or beyond infinity), NaN where ``disp`` is not finite.
+    """
+    disp = _check_disparity("depth_from_disparity", disp)
+    for name, value in (("focal", focal), ("baseline", baseline)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"depth_from_disparity: {name} must be a positive number, got {value}")
+    if not np.isfinite(doffs):
+        raise ValueError(f"depth_from_disparity: doffs must be finite, got {doffs}")
+    shifted = disp.astype(np.float64) + doffs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(shifted > 0, baseline * focal / shifted, np.inf)
+    depth[~np.isfinite(disp)] = np.nan
+    return depth.astype(np.float32)
+
+
+def point_cloud_from_depth(
+    depth: np.ndarray,
+    focal: float,
+    cx: float,
+    cy: float,
+    image: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Back-project every pixel with a finite positive depth to a 3-D point (pinhole camera).
+
+    ``x = (u - cx) * z / focal``, ``y = (v - cy) * z / focal``, ``z = depth`` (OpenCV frame).
+
+    Args:
+        depth: (H, W) depth, e.g. from :func:`depth_from_disparity`; pixels whose depth is not
+            finite or not > 0 are skipped.
+        focal: focal length in pixels (the same for x and y, as after rectification).
+        cx: principal point column in pixels.
+        cy: principal point row in pixels.
+        image: optional (H, W, 3) or (H, W) colours of the pixels: uint8, or float in [0, 1].
+
+    Returns:
+        (points, colors): (N, 3) float32 in the unit of depth, and (N, 3) uint8 RGB (None
+        without ``image``), in row-major pixel order.
+    """
+    depth = np.asarray(depth, dtype=np.float32)
+    if depth.ndim != 2:
+        raise ValueError(f"point_cloud_from_depth: depth must be (H, W), got shape {depth.shape}")
+    if not (np.isfinite(focal) and focal > 0):
+        raise ValueError(f"point_cloud_from_depth: focal must be a positive number, got {focal}")
+    valid = np.isfinite(depth) & (depth > 0)
+    v, u = np.nonzero(valid)
+    z = depth[valid]
+    points = np.stack([(u - cx) * z / focal, (v - cy) * z / focal, z], axis=1).astype(np.float32)
+    if image is None:
+        return points, None
+    image = np.asarray(image)
+    if image.shape[:2] != depth.shape:
+        raise ValueError(
+            f"point_cloud_from_depth: image must be {depth.shape} [x 3] like depth, got {image.shape}"
+        )
+    if image.ndim == 2:
+        image = image[..., None].repeat(3, axis=2)
+    if image.dtype != np.uint8:
+        image = np.round(np.clip(image, 0.0, 1.0) * _UINT8_MAX).astype(np.uint8)
+    return points, np.ascontiguousarray(image[valid][:, :3])
+
+
+# ------------------------------------------------------------------------------- calibration
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What turns a rectified pair's disparity into depth and 3-D points (a pinhole camera pair).
+
+    Attributes:
+        focal: focal length in pixels, > 0 (the same for x and y, as after rectification).
+        baseline_m: distance between the camera centres in metres, > 0.
+        doffs: x-difference of the principal points, ``cx_right - cx_left`` in pixels
+            (Middlebury's ``doffs``); 0 for images rectified to a common principal point.
+            Default: 0.
+        cx, cy: the left camera's principal point in pixels, or None for the image centre
+            (``(W - 1) / 2``, ``(H - 1) / 2``). Default: None.
+        width, height: the image size the calibration was made for, or None for any size.
+            Default: None.
+        source: where it came from (a file name), for messages. Default: None.
+
+    Raises:
+        TypeError / ValueError: a value is not a number or out of range (the message names it).
+
+    Example:
+        >>> calib = Calibration(focal=700.0, baseline_m=0.12)
+        >>> depth = calib.depth(disparity)  # doctest: +SKIP
+    """
+
+    focal: float
+    baseline_m: float
+    doffs: float = 0.0
+    cx: float | None = None
+    cy: float | None = None
+    width: int | None = None
+    height: int | None = None
+    source: str | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("focal", "baseline_m", "doffs", "cx", "cy"):
+            value = getattr(self, name)
+            if value is None and name in ("cx", "cy"):
+                continue
+            if not _is_number(value):
+                raise TypeError(f"Calibration: {name} must be a number, got {type(value).__name__}")
+            if not math.isfinite(value):
+                raise ValueError(f"Calibration: {name} must be finite, got {value}")
+        for name in ("focal", "baseline_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"Calibration: {name} must be > 0, got {getattr(self, name)}")
+        if (self.width is None) != (self.height is None):
+            raise ValueError(
+                f"Calibration: width and height go together, got width={self.width} height={self.height}"
+            )
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+            if value is not None and (not integer or value < 1):
+                raise ValueError(f"Calibration: {name} must be a positive int or None, got {value!r}")
+
+    def for_size(self, height: int, width: int) -> "Calibration":
+        """This calibration for an H x W image: the size is checked against the one it was made
+        for, and a missing principal point is put at the image centre.
+
+        Raises:
+            ValueError: the calibration is for another image size.
+        """
+        if self.width is not None and (self.height, self.width) != (height, width):
+            raise ValueError(
+                f"{self.source or 'the calibration'} is for {self.width} x {self.height} images, "
+                f"got {width} x {height} (a calibration of another resolution)"
+            )
+        return replace(
+            self,
+            cx=(width - 1) / 2 if self.cx is None else self.cx,
+            cy=(height - 1) / 2 if self.cy is None else self.cy,
+        )
+
+    def depth(self, disparity: np.ndarray) -> np.ndarray:
+        """(H, W) disparity in pixels -> (H, W) float32 depth in metres (see
+        :func:`depth_from_disparity`: inf at or beyond infinity, NaN where disparity is not finite).
+
+        Raises:
+            ValueError: ``disparity`` is not (H, W), or the calibration is for another size.
+        """
+        disparity = _check_disparity("Calibration.depth", disparity)
+        self.for_size(*disparity.shape)
+        return depth_from_disparity(disparity, self.focal, self.baseline_m, self.doffs)
+
+    def point_cloud(
+        self, disparity: np.ndarray, image: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The 3-D points in metres of every pixel with a finite positive depth.
+
+        Args:
+            disparity: (H, W) disparity in pixels of the left view.
+            image: optional (H, W, 3) or (H, W) colours (the left image): uint8, or float in [0, 1].
+
+        Returns:
+            (points, colors): (N, 3) float32 metres in the left camera's OpenCV frame, and
+            (N, 3) uint8 RGB (None without ``image``); see :func:`point_cloud_from_depth`.
+        """
+        disparity = _check_disparity("Calibration.point_cloud", disparity)
+        resolved = self.for_size(*disparity.shape)
+        depth = resolved.depth(disparity)
+        return point_cloud_from_depth(depth, resolved.focal, resolved.cx, resolved.cy, image)
+
+
+# ------------------------------------------------------------------------------ file formats
+
+
+def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
+    """Parse a Middlebury 2014 (or ETH3D two-view) ``calib.txt``.
+
+    Depth in millimetres is ``baseline * focal / (disparity + doffs)``; :func:`read_calibration`
+    turns the file into a :class:`Calibration` (metres).
+
+    Args:
+        path: the ``calib.txt`` file: ``key=value`` lines, the cameras as
+            ``cam0=[f 0 cx; 0 f cy; 0 0 1]``.
+
+    Returns:
+        dict with ``cam0``, ``cam1`` ((3, 3) float64 arrays), ``focal`` (cam0's f, pixels),
+        ``cx``, ``cy``, ``baseline`` (mm, as in the file), ``baseline_m`` (metres), ``doffs``
+        (x-difference of the principal points, pixels), ``width``, ``height``, ``ndisp``,
+        ``isint`` (ints), ``vmin``, ``vmax``, ``dyavg``, ``dymax`` (floats) where present, and any
+        other key as a float (or its text if it is not a number).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        DataFormatError: a line is not ``key=value``, a matrix is not 3x3, or cam0 or baseline is
+            missing.
+    """
+    path = _existing("read_middlebury_calib", path)
+    calib: dict[str, Any] = {}
+    int_keys = {"width", "height", "ndisp", "isint"}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        key, sep, value = line.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key:
+            raise DataFormatError(
+                f"read_middlebury_calib: {path}:{number}: expected 'key=value', got {line!r}"
+            )
+        if value.startswith("["):
+            try:
+                rows = [[float(v) for v in row.split()] for row in value.strip("[]").split(";")]
+                matrix = np.array(rows, dtype=np.float64)
+            except ValueError:
+                matrix = np.empty(0)
+            if matrix.shape != (3, 3):
+                raise DataFormatError(
+                    f"read_middlebury_calib: {path}:{number}: {key} must be a 3x3 matrix, "
+                    f"got {value!r}"
+                )
+            calib[key] = matrix
+            continue
+        try:
+            calib[key] = int(float(value)) if key in int_keys else float(value)
+        except ValueError:
+            calib[key] = value
+    for required in ("cam0", "baseline"):
+        if required not in calib:
+            raise DataFormatError(f"read_middlebury_calib: {path} has no '{required}=' line")
+    calib["focal"] = float(calib["cam0"][0, 0])
+    calib["cx"] = float(calib["cam0"][0, 2])
+    calib["cy"] = float(calib["cam0"][1, 2])
+    calib["baseline_m"] = float(calib["baseline"]) / _MM_PER_M
+    calib.setdefault("doffs", float(calib["cam1"][0, 2] - calib["cam0"][0, 2]) if "cam1" in calib else 0.0)
+    return calib
+
+
+def _read_middlebury(path: Path) -> Calibration:
+    calib = read_middlebury_calib(path)
+    sized = "width" in calib and "height" in calib  # both optional in the file
+    return Calibration(
+        focal=calib["focal"],
+        baseline_m=calib["baseline_m"],
+        doffs=calib["doffs"],
+        cx=calib["cx"],
+        cy=calib["cy"],
+        width=calib["width"] if sized else None,
+        height=calib["height"] if sized else None,
+        source=str(path),
+    )
+
+
+# A Middlebury calib.txt is key=value lines; no other format starts a line with "word=".
+_MIDDLEBURY_LINE = re.compile(r"^\s*\w+\s*=", re.MULTILINE)
+
+
+@dataclass(frozen=True)
+class CalibrationFormat:
+    """One calibration file format that :func:`read_calibration` knows.
+
+    Attributes:
+        name: the ``format=`` value that selects it.
+        description: what the file looks like, for messages.
+        recognises: ``(path, head) -> bool``, whether the file is of this format; ``head`` is
+            the file's first characters as text.
+        read: ``(path) -> Calibration``.
+    """
+
+    name: str
+    description: str
+    recognises: Callable[[Path, str], bool]
+    read: Callable[[Path], Calibration]
+
+
+CALIBRATION_FORMATS: dict[str, CalibrationFormat] = {
+    entry.name: entry
+    for entry in (
+        CalibrationFormat(
+            "middlebury",
+            "Middlebury 2014 / ETH3D calib.txt: cam0=[f 0 cx; 0 f cy; 0 0 1], doffs=, baseline= in mm",
+            lambda path, head: _MIDDLEBURY_LINE.search(head) is not None,
+            _read_middlebury,
+        ),
+    )
+}
+
+
+def read_calibration(path: PathLike, format: str | None = None) -> Calibration:
+    """Read a calibration file of any format in :data:`CALIBRATION_FORMATS`.
+
+    Args:
+        path: the file.
+        format: a name of :data:`CALIBRATION_FORMATS`, or None to recognise it by content.
+            Default: None.
+
+    Returns:
+        the :class:`Calibration`, with the image size it was made for where the file gives one.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: ``format`` is not a known name.
+        DataFormatError: the file is of no known format, or broken (the message names it).
+    """
+    fn = "read_calibration"
+    if format is not None and format not in CALIBRATION_FORMATS:
+        raise ValueError(f"{fn}: format must be one of {tuple(CALIBRATION_FORMATS)} or None, got {format!r}")
+    path = _existing(fn, path)
+    if format is not None:
+        return CALIBRATION_FORMATS[format].read(path)
+    with open(path, encoding="utf-8", errors="replace") as file:
+        head = file.read(_SNIFF_CHARS)
+    for entry in CALIBRATION_FORMATS.values():
+        if entry.recognises(path, head):
+            return entry.read(path)
+    known = "; ".join(f"{entry.name}: {entry.description}" for entry in CALIBRATION_FORMATS.values())
+    raise DataFormatError(f"{fn}: {path} is not a calibration file of a known format ({known})")

@@ -1,0 +1,195 @@
+"""ltnet.io.calibration: the Calibration object, calibration files, disparity -> depth -> points."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ltnet.data.formats import DataFormatError
+from ltnet.io.calibration import (
+    CALIBRATION_FORMATS,
+    Calibration,
+    depth_from_disparity,
+    point_cloud_from_depth,
+    read_calibration,
+    read_middlebury_calib,
+)
+
+MOTORCYCLE = Path("middlebury2014") / "trainingQ" / "Motorcycle" / "calib.txt"
+# A Middlebury calib.txt for 70 x 40 images: f 500, principal point (30, 20), doffs 4, 150 mm.
+SMALL_CALIB = (
+    "cam0=[500 0 30; 0 500 20; 0 0 1]\ncam1=[500 0 34; 0 500 20; 0 0 1]\n"
+    "doffs=4\nbaseline=150\nwidth=70\nheight=40\nndisp=32\n"
+)
+
+
+class TestReadMiddleburyCalib:
+    def test_parses_motorcycle_calib(self, samples):
+        calib = read_middlebury_calib(samples / MOTORCYCLE)
+        assert calib["focal"] == pytest.approx(999.421)
+        assert calib["baseline"] == pytest.approx(193.001)
+        assert calib["baseline_m"] == pytest.approx(0.193001)
+        assert calib["doffs"] == pytest.approx(32.778)
+        assert calib["ndisp"] == 70 and isinstance(calib["ndisp"], int)
+        assert (calib["width"], calib["height"]) == (741, 497)
+        assert calib["cam1"].shape == (3, 3) and calib["cam1"][0, 2] == pytest.approx(326.96)
+        assert (calib["cx"], calib["cy"]) == (pytest.approx(294.182), pytest.approx(252.932))
+
+    def test_calib_raises_naming_the_file_on_bad_matrix(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("cam0=[1 0 2; 0 1]\nbaseline=100\n")
+        with pytest.raises(DataFormatError, match=r"calib.txt:1: cam0 must be a 3x3 matrix"):
+            read_middlebury_calib(path)
+
+    def test_calib_raises_when_baseline_missing(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("cam0=[1 0 2; 0 1 3; 0 0 1]\n")
+        with pytest.raises(DataFormatError, match="no 'baseline=' line"):
+            read_middlebury_calib(path)
+
+    def test_doffs_defaults_to_the_principal_point_difference(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("cam0=[500 0 30; 0 500 20; 0 0 1]\ncam1=[500 0 34.5; 0 500 20; 0 0 1]\nbaseline=150\n")
+        assert read_middlebury_calib(path)["doffs"] == pytest.approx(4.5)
+
+
+class TestReadCalibration:
+    def test_reads_motorcycle_in_metres_with_its_image_size(self, samples):
+        calib = read_calibration(samples / MOTORCYCLE)
+        assert calib == Calibration(
+            focal=999.421, baseline_m=0.193001, doffs=32.778, cx=294.182, cy=252.932, width=741, height=497
+        )
+        assert calib.source == str(samples / MOTORCYCLE)
+
+    def test_recognises_middlebury_by_content_whatever_the_file_name(self, tmp_path):
+        path = tmp_path / "cameras.cfg"
+        path.write_text(SMALL_CALIB)
+        calib = read_calibration(path)
+        assert (calib.focal, calib.baseline_m, calib.doffs, calib.cx, calib.cy) == (500, 0.15, 4, 30, 20)
+        assert (calib.width, calib.height) == (70, 40)
+
+    def test_without_a_size_the_calibration_fits_any_image(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("cam0=[500 0 30; 0 500 20; 0 0 1]\nbaseline=150\nwidth=70\n")  # no height
+        calib = read_calibration(path)
+        assert calib.width is None and calib.height is None and calib.doffs == 0.0
+
+    def test_a_broken_middlebury_file_raises_the_readers_error(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("cam0=[1 0 2; 0 1]\nbaseline=100\n")
+        with pytest.raises(DataFormatError, match="cam0 must be a 3x3 matrix"):
+            read_calibration(path)
+
+    def test_raises_naming_the_file_of_an_unknown_format(self, tmp_path):
+        path = tmp_path / "calib.json"
+        path.write_text('{"fx": 500, "baseline": 0.1}\n')
+        known = r"calib.json is not a calibration file of a known format \(middlebury"
+        with pytest.raises(DataFormatError, match=known):
+            read_calibration(path)
+
+    def test_raises_for_an_unknown_format_name(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text(SMALL_CALIB)
+        with pytest.raises(ValueError, match=r"format must be one of \('middlebury',\) or None, got 'kitti'"):
+            read_calibration(path, format="kitti")
+
+    def test_format_given_reads_without_recognising(self, tmp_path):
+        path = tmp_path / "calib.txt"
+        path.write_text("# nothing but a comment\n")
+        with pytest.raises(DataFormatError, match="no 'cam0=' line"):
+            read_calibration(path, format="middlebury")
+
+    def test_missing_file_raises_naming_it(self, tmp_path):
+        with pytest.raises(FileNotFoundError, match="read_calibration: no such file: .*nope.txt"):
+            read_calibration(tmp_path / "nope.txt")
+
+    def test_every_format_has_a_name_description_recogniser_and_reader(self):
+        for name, entry in CALIBRATION_FORMATS.items():
+            assert entry.name == name and entry.description
+            assert callable(entry.recognises) and callable(entry.read)
+
+
+class TestCalibration:
+    @pytest.mark.parametrize(
+        "kwargs, error, match",
+        [
+            ({"focal": 0.0}, ValueError, "focal must be > 0, got 0.0"),
+            ({"baseline_m": -0.1}, ValueError, "baseline_m must be > 0, got -0.1"),
+            ({"focal": math.nan}, ValueError, "focal must be finite, got nan"),
+            ({"doffs": math.inf}, ValueError, "doffs must be finite, got inf"),
+            ({"focal": "500"}, TypeError, "focal must be a number, got str"),
+            ({"cx": True}, TypeError, "cx must be a number, got bool"),
+            ({"width": 70}, ValueError, "width and height go together"),
+            ({"width": 0, "height": 40}, ValueError, "width must be a positive int or None, got 0"),
+            ({"width": 70.0, "height": 40}, ValueError, "width must be a positive int or None, got 70.0"),
+        ],
+    )
+    def test_rejects_bad_values_naming_them(self, kwargs, error, match):
+        with pytest.raises(error, match=match):
+            Calibration(**{"focal": 500.0, "baseline_m": 0.1, **kwargs})
+
+    def test_for_size_puts_a_missing_principal_point_at_the_image_centre(self):
+        resolved = Calibration(focal=500.0, baseline_m=0.1).for_size(40, 70)
+        assert (resolved.cx, resolved.cy) == (34.5, 19.5)
+        given = Calibration(focal=500.0, baseline_m=0.1, cx=3.0).for_size(40, 70)
+        assert (given.cx, given.cy) == (3.0, 19.5)
+
+    def test_for_size_rejects_a_calibration_of_another_resolution(self):
+        calib = Calibration(focal=500.0, baseline_m=0.1, width=70, height=40, source="calib.txt")
+        assert calib.for_size(40, 70).focal == 500.0
+        message = r"calib.txt is for 70 x 40 images, got 70 x 41 \(a calibration of another resolution\)"
+        with pytest.raises(ValueError, match=message):
+            calib.for_size(41, 70)
+
+    def test_depth_is_baseline_times_focal_over_disparity_plus_doffs(self):
+        calib = Calibration(focal=10.0, baseline_m=0.5, doffs=2.0)
+        depth = calib.depth(np.array([[2.0, 0.0, -2.0, -4.0, np.nan]], dtype=np.float32))
+        assert depth.dtype == np.float32
+        np.testing.assert_array_equal(depth[0, :4], [1.25, 2.5, np.inf, np.inf])
+        assert np.isnan(depth[0, 4])
+
+    def test_depth_checks_the_image_size(self):
+        calib = Calibration(focal=10.0, baseline_m=0.5, width=3, height=2)
+        with pytest.raises(ValueError, match="is for 3 x 2 images, got 4 x 2"):
+            calib.depth(np.ones((2, 4)))
+
+    def test_point_cloud_back_projects_in_metres_with_the_images_colours(self):
+        calib = Calibration(focal=10.0, baseline_m=0.5, cx=1.0, cy=0.0)
+        disparity = np.array([[5.0, 0.0, 5.0], [10.0, 5.0, 5.0]], dtype=np.float32)
+        image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+        points, colors = calib.point_cloud(disparity, image)
+        # z = 0.5 * 10 / d; x = (u - 1) z / 10; y = v z / 10; the zero disparity is skipped.
+        expected = [[-0.1, 0.0, 1.0], [0.1, 0.0, 1.0], [-0.05, 0.05, 0.5], [0.0, 0.1, 1.0], [0.1, 0.1, 1.0]]
+        np.testing.assert_allclose(points, expected, rtol=1e-6, atol=1e-7)
+        np.testing.assert_array_equal(colors, image.reshape(-1, 3)[[0, 2, 3, 4, 5]])
+
+    def test_point_cloud_without_an_image_has_no_colours(self):
+        points, colors = Calibration(focal=10.0, baseline_m=0.5).point_cloud(np.ones((2, 2)))
+        assert points.shape == (4, 3) and colors is None
+
+
+class TestDepthFromDisparity:
+    def test_is_inf_at_or_beyond_infinity_and_nan_where_unknown(self):
+        depth = depth_from_disparity(np.array([[2.0, 0.0, -1.0, np.nan]]), focal=10.0, baseline=0.5)
+        np.testing.assert_array_equal(depth[0, :3], [2.5, np.inf, np.inf])
+        assert np.isnan(depth[0, 3])
+
+    @pytest.mark.parametrize("name", ["focal", "baseline"])
+    def test_raises_on_a_non_positive_focal_or_baseline(self, name):
+        kwargs = {"focal": 10.0, "baseline": 1.0, name: 0.0}
+        with pytest.raises(ValueError, match=f"depth_from_disparity: {name} must be a positive number"):
+            depth_from_disparity(np.ones((2, 2)), **kwargs)
+
+    def test_raises_on_a_disparity_that_is_not_h_w(self):
+        with pytest.raises(ValueError, match=r"disp must be a non-empty \(H, W\) array, got shape \(1, 2, 2\)"):
+            depth_from_disparity(np.ones((1, 2, 2)), focal=10.0, baseline=1.0)
+
+
+def test_point_cloud_from_depth_skips_pixels_without_a_finite_positive_depth():
+    depth = np.array([[1.0, np.inf, 0.0, -1.0, np.nan, 2.0]], dtype=np.float32)
+    points, colors = point_cloud_from_depth(depth, focal=1.0, cx=0.0, cy=0.0)
+    np.testing.assert_array_equal(points, [[0.0, 0.0, 1.0], [10.0, 0.0, 2.0]])
+    assert colors is None
