@@ -18,7 +18,8 @@ import time
 
 import numpy as np
 
-from ltnet.inference import StereoMatcher, load_demo_pair
+from ltnet.inference import StereoMatcher
+from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
 from ltnet.train.distill import sgbm_disparity
 

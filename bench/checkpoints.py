@@ -24,7 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ltnet.inference import StereoMatcher, load_demo_pair
+from ltnet.inference import StereoMatcher
+from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
 from ltnet.train.distill import sgbm_disparity
 from ltnet.visualize import colorize_disparity

@@ -5,6 +5,7 @@ The front door::
     import ltnet
     matcher = ltnet.StereoMatcher()                  # the shipped default weights
     disparity = matcher.compute(left, right)         # (H, W) float32, pixels of the left view
+    ltnet.predict_folder("lefts/", "rights/", "out/", matcher, outputs=("png", "npy"))
 
 Names are imported on first use (``import ltnet`` alone does not import torch, so the command
 line starts quickly); the operators' native kernels load with :mod:`ltnet.ops`, which checks that
@@ -21,12 +22,16 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # inference
     "StereoMatcher": "ltnet.inference",
-    "load_demo_pair": "ltnet.inference",
-    "runtime_info": "ltnet.inference",
+    "predict_folder": "ltnet.predict",
+    "runtime_info": "ltnet.info",
     # prediction I/O
+    "read_pair": "ltnet.io.pairs",
+    "pair_folders": "ltnet.io.pairs",
     "Calibration": "ltnet.io.calibration",
     "read_calibration": "ltnet.io.calibration",
     "depth_from_disparity": "ltnet.io.calibration",
+    "write_outputs": "ltnet.io.outputs",
+    "load_demo_pair": "ltnet.io.demo",
     # the network and its weights
     "LTNet": "ltnet.model.ltnet",
     "load_model": "ltnet.model.loading",
@@ -39,7 +44,9 @@ _EXPORTS = {
     "colorize_disparity": "ltnet.visualize",
     "export_onnx": "ltnet.export",
 }
-_SUBMODULES = ("ops", "model", "data", "train", "inference", "io", "metrics", "visualize", "export", "cli")
+_SUBMODULES = (
+    "ops", "model", "data", "train", "inference", "predict", "io", "info", "metrics", "visualize", "export", "cli",
+)
 
 __all__ = ["__version__", *_EXPORTS, *_SUBMODULES]
 

@@ -1,7 +1,8 @@
 """The ``ltnet`` command line: ``ltnet predict ...``, ``ltnet info``, ``ltnet export ...``.
 
-The CLI only parses arguments and calls library functions (:mod:`ltnet.inference`,
-:mod:`ltnet.visualize`, :mod:`ltnet.data.formats`).
+The CLI only parses arguments and calls library functions: :mod:`ltnet.predict` and
+:mod:`ltnet.io` (pairs, calibration, output files), :class:`ltnet.inference.StereoMatcher`,
+:mod:`ltnet.info`, :mod:`ltnet.export`, and :mod:`ltnet.train.commands` for the training commands.
 
 Adding a command (``train``, ``evaluate``, ``export``...):
 
@@ -19,12 +20,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
 from .train import commands as train_commands
 
 __all__ = [
@@ -40,14 +41,19 @@ __all__ = [
 EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-# Image files considered in folder mode (what cv2.imread decodes).
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 # Set by an option given without a path: the file is named after the colour PNG.
 _DERIVED = True
-# The options that name an output file (their argparse dest), each with an optional PATH.
-_FILE_OPTIONS = ("save_npy", "save_pfm", "save_png16", "save_depth", "ply")
+# The options that name an output file (their argparse dest), each with an optional PATH, and the
+# output kind (ltnet.io.outputs.OUTPUT_KINDS) each writes; the colour PNG (-o) is always written.
+_FILE_OPTIONS = {
+    "save_npy": "npy", "save_pfm": "pfm", "save_png16": "png16", "save_depth": "depth", "ply": "ply",
+}
 # ``ltnet export``: the network input size when none is given (VGA, a common robot camera).
 EXPORT_HEIGHT, EXPORT_WIDTH = 480, 640
+
+
+def _option(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
 
 
 # ------------------------------------------------------------------------------------- predict
@@ -55,6 +61,7 @@ EXPORT_HEIGHT, EXPORT_WIDTH = 480, 640
 
 def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet predict``: disparity (and depth, point cloud) for one pair or two folders."""
+    derived = ", ".join("OUT" + OUTPUT_KINDS[kind].suffix for kind in _FILE_OPTIONS.values())
     parser = subparsers.add_parser(
         "predict",
         help="disparity of a rectified stereo pair (or of two folders of pairs)",
@@ -63,8 +70,8 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
             "also raw (npy / pfm / 16-bit PNG), as depth and as a coloured point cloud.\n\n"
             "LEFT and RIGHT are two image files, or two folders whose same-named images are\n"
             "pairs; OUT is then a folder and every file is named after its pair. Options with\n"
-            "an optional PATH derive it from OUT when it is left out (OUT.npy, OUT.pfm,\n"
-            "OUT_disp16.png, OUT_depth.npy, OUT.ply): put them after LEFT RIGHT."
+            "an optional PATH derive it from OUT when it is left out\n"
+            f"({derived}): put them after LEFT RIGHT."
         ),
         epilog=(
             "examples:\n"
@@ -107,19 +114,8 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "colour range for the scene) or --max-disp (comparable between images) (default: p99)",
     )
     optional_path = {"nargs": "?", "const": _DERIVED, "type": Path, "metavar": "PATH"}
-    out.add_argument("--save-npy", **optional_path, help="raw float32 disparity in pixels, .npy")
-    out.add_argument("--save-pfm", **optional_path, help="raw float32 disparity in pixels, .pfm")
-    out.add_argument(
-        "--save-png16", **optional_path,
-        help="uint16 PNG of disparity x 256, KITTI's format (saturates at 256 px)",
-    )
-    out.add_argument(
-        "--save-depth", **optional_path,
-        help="depth in metres, .npy or .pfm by suffix; inf where disparity + doffs <= 0",
-    )
-    out.add_argument(
-        "--ply", **optional_path, help="coloured point cloud in metres, OpenCV camera frame"
-    )
+    for dest, kind in _FILE_OPTIONS.items():
+        out.add_argument(_option(dest), **optional_path, help=OUTPUT_KINDS[kind].description)
     out.add_argument("--ply-ascii", action="store_true", help="PLY as text (default: binary little-endian)")
 
     calib = parser.add_argument_group("calibration, for --save-depth and --ply")
@@ -137,51 +133,9 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     return parser
 
 
-def _derived_paths(args: argparse.Namespace, base: Path) -> dict[str, Path]:
-    """Output files of one pair: the explicit PATHs, or names derived from ``base`` (no suffix)."""
-    derived = {
-        "save_npy": base.with_name(base.name + ".npy"),
-        "save_pfm": base.with_name(base.name + ".pfm"),
-        "save_png16": base.with_name(base.name + "_disp16.png"),
-        "save_depth": base.with_name(base.name + "_depth.npy"),
-        "ply": base.with_name(base.name + ".ply"),
-    }
-    paths = {}
-    for key, default in derived.items():
-        value = getattr(args, key)
-        if value is not None:
-            paths[key] = default if value is _DERIVED else value
-    return paths
-
-
-def _calibration(
-    args: argparse.Namespace, height: int, width: int, default: dict[str, float] | None = None
-) -> dict[str, float] | None:
-    """Focal, baseline (m), doffs, cx, cy from --calib or --focal/--baseline, else ``default``."""
-    if args.calib is not None:
-        from .io.calibration import read_middlebury_calib
-
-        calib = read_middlebury_calib(args.calib)
-        size = (calib.get("height"), calib.get("width"))
-        if None not in size and size != (height, width):
-            raise ValueError(
-                f"{args.calib} is for {size[1]} x {size[0]} images, got {width} x {height} "
-                "(a calibration of another resolution)"
-            )
-        return {
-            "focal": calib["focal"], "baseline_m": calib["baseline_m"], "doffs": calib["doffs"],
-            "cx": calib["cx"], "cy": calib["cy"],
-        }
-    if args.focal is not None:
-        return {
-            "focal": args.focal, "baseline_m": args.baseline, "doffs": args.doffs,
-            "cx": (width - 1) / 2 if args.cx is None else args.cx,
-            "cy": (height - 1) / 2 if args.cy is None else args.cy,
-        }
-    return default
-
-
 def _check_predict_args(args: argparse.Namespace) -> None:
+    from .io.pairs import IMAGE_SUFFIXES
+
     if args.demo and (args.left or args.right):
         raise ValueError("--demo takes no LEFT RIGHT")
     if not args.demo and (args.left is None or args.right is None):
@@ -194,82 +148,61 @@ def _check_predict_args(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise ValueError(f"--{name} must be > 0, got {value}")
-    wants_depth = args.save_depth is not None or args.ply is not None
-    if wants_depth and args.calib is None and args.focal is None and not args.demo:
+    if _needs_calibration(args) and args.calib is None and args.focal is None and not args.demo:
         raise ValueError(
             "--save-depth and --ply need a calibration: --calib FILE or --focal PX --baseline M"
         )
     depth = args.save_depth
-    if depth not in (None, _DERIVED) and depth.suffix.lower() not in (".npy", ".pfm"):
-        raise ValueError(f"--save-depth must end in .npy or .pfm, got {depth}")
+    if depth not in (None, _DERIVED) and depth.suffix.lower() not in DEPTH_SUFFIXES:
+        raise ValueError(f"--save-depth must end in {' or '.join(DEPTH_SUFFIXES)}, got {depth}")
     folders = not args.demo and (args.left.is_dir() or args.right.is_dir())
     if not folders and args.output.suffix.lower() not in IMAGE_SUFFIXES:
         raise ValueError(f"-o must be an image file such as OUT.png, got {args.output}")
 
 
-def _write_outputs(
-    args: argparse.Namespace,
-    disp: Any,
-    rgb: Any,
-    png_path: Path,
-    paths: dict[str, Path],
-    max_disp: int,
-    default_calib: dict[str, float] | None = None,
-) -> None:
-    """Write the colour PNG and every requested file of one pair."""
-    import numpy as np
-
-    from .data.formats import write_kitti_disparity, write_pfm
-    from .io.calibration import depth_from_disparity, point_cloud_from_depth
-    from .visualize import write_disparity_png, write_ply
-
-    for path in (png_path, *paths.values()):
-        path.parent.mkdir(parents=True, exist_ok=True)
-    vmax = float(max_disp) if args.color_scale == "max-disp" else None
-    write_disparity_png(png_path, disp, vmax=vmax)
-    if "save_npy" in paths:
-        np.save(paths["save_npy"], disp)
-    if "save_pfm" in paths:
-        write_pfm(paths["save_pfm"], disp)
-    if "save_png16" in paths:
-        write_kitti_disparity(paths["save_png16"], disp)
-    if "save_depth" in paths or "ply" in paths:
-        calib = _calibration(args, *disp.shape, default=default_calib)
-        depth = depth_from_disparity(disp, calib["focal"], calib["baseline_m"], calib["doffs"])
-        if "save_depth" in paths:
-            target = paths["save_depth"]
-            if target.suffix.lower() == ".pfm":
-                write_pfm(target, depth)
-            else:
-                np.save(target, depth)
-        if "ply" in paths:
-            points, colors = point_cloud_from_depth(
-                depth, calib["focal"], calib["cx"], calib["cy"], rgb
-            )
-            write_ply(paths["ply"], points, colors, binary=not args.ply_ascii)
+def _output_kinds(args: argparse.Namespace) -> tuple[str, ...]:
+    """The output kinds asked for: the colour PNG and one per file option given."""
+    asked = (kind for dest, kind in _FILE_OPTIONS.items() if getattr(args, dest) is not None)
+    return (*DEFAULT_OUTPUTS, *asked)
 
 
-def _list_pairs(left_dir: Path, right_dir: Path) -> list[tuple[Path, Path]]:
-    pairs = []
-    for left in sorted(left_dir.iterdir()):
-        if left.suffix.lower() in IMAGE_SUFFIXES and left.is_file():
-            right = right_dir / left.name
-            if right.is_file():
-                pairs.append((left, right))
-    if not pairs:
-        raise ValueError(f"no same-named images in {left_dir} and {right_dir}")
-    stems = [left.stem for left, _ in pairs]
-    clashes = sorted({stem for stem in stems if stems.count(stem) > 1})
-    if clashes:
-        raise ValueError(
-            f"{left_dir}: several images share the name {clashes[0]!r}; their outputs would clash"
+def _explicit_paths(args: argparse.Namespace) -> dict[str, Path]:
+    """Output kind -> the PATH given to its option (options given without one are left out)."""
+    return {
+        kind: getattr(args, dest)
+        for dest, kind in _FILE_OPTIONS.items()
+        if getattr(args, dest) not in (None, _DERIVED)
+    }
+
+
+def _needs_calibration(args: argparse.Namespace) -> bool:
+    return any(OUTPUT_KINDS[kind].needs_calibration for kind in _output_kinds(args))
+
+
+def _calibration(args: argparse.Namespace, default: Any = None) -> Any:
+    """The Calibration from --calib or --focal/--baseline/--doffs/--cx/--cy, else ``default``;
+    None when no output needs one."""
+    from .io.calibration import Calibration, read_calibration
+
+    if not _needs_calibration(args):
+        return None
+    if args.calib is not None:
+        return read_calibration(args.calib)
+    if args.focal is not None:
+        return Calibration(
+            focal=args.focal, baseline_m=args.baseline, doffs=args.doffs, cx=args.cx, cy=args.cy
         )
-    return pairs
+    return default
+
+
+def _vmax(args: argparse.Namespace) -> float | None:
+    """The disparity of the colour map's last colour (--color-scale); None: the image's p99."""
+    return float(args.max_disp) if args.color_scale == "max-disp" else None
 
 
 def _report_weight_warnings(args: argparse.Namespace, build: Callable[[], Any]) -> Any:
     """Call ``build()``; print a missing-default-weights warning as one plain line."""
-    from .inference import NoDefaultWeightsWarning
+    from .model.loading import NoDefaultWeightsWarning
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", NoDefaultWeightsWarning)
@@ -294,56 +227,71 @@ def _make_matcher(args: argparse.Namespace):
 def run_predict(args: argparse.Namespace) -> int:
     """Handler of ``ltnet predict`` (see :func:`add_predict_parser`)."""
     _check_predict_args(args)
-    from .data.formats import read_image
-
     if args.demo:
         return _run_demo(args)
     if args.left.is_dir() or args.right.is_dir():
         return _run_folders(args)
-    left, right = read_image(args.left), read_image(args.right)
-    paths = _derived_paths(args, args.output.with_suffix(""))
-    matcher = _make_matcher(args)
-    disp = matcher.compute(left, right)
-    _write_outputs(args, disp, left, args.output, paths, matcher.max_disp)
+    from .io.pairs import read_pair
+
+    calibration = _calibration(args)
+    left, right = read_pair(args.left, args.right)
+    _predict_and_write(args, left, right, calibration)
     return EXIT_OK
 
 
-def _run_folders(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+def _predict_and_write(
+    args: argparse.Namespace, left: Any, right: Any, calibration: Any
+) -> tuple[Any, float, Any]:
+    """Run one pair and write ``-o`` and the files asked for; (disparity, inference seconds,
+    the matcher)."""
+    import time
 
-    from .data.formats import read_image
+    from .io.outputs import output_paths, write_outputs
+
+    kinds = _output_kinds(args)
+    paths = {"png": args.output, **_explicit_paths(args)}
+    base = args.output.with_suffix("")
+    output_paths(base, kinds, paths)  # a bad PATH fails before the work
+    if calibration is not None:
+        calibration.for_size(*left.shape[:2])  # so does a calibration of another size
+    matcher = _make_matcher(args)
+    start = time.perf_counter()
+    disp = matcher.compute(left, right)
+    seconds = time.perf_counter() - start
+    write_outputs(
+        disp, base, kinds, calibration=calibration, image=left, vmax=_vmax(args),
+        ply_binary=not args.ply_ascii, paths=paths,
+    )
+    return disp, seconds, matcher
+
+
+def _run_folders(args: argparse.Namespace) -> int:
+    from .io.pairs import pair_folders
+    from .predict import predict_pairs
 
     if not (args.left.is_dir() and args.right.is_dir()):
         raise ValueError(
             f"LEFT and RIGHT must both be folders or both be files, got {args.left} and {args.right}"
         )
-    explicit = [key for key in _FILE_OPTIONS if getattr(args, key) not in (None, _DERIVED)]
+    explicit = [dest for dest, kind in _FILE_OPTIONS.items() if kind in _explicit_paths(args)]
     if explicit:
-        names = ", ".join("--" + key.replace("_", "-") for key in explicit)
+        names = ", ".join(map(_option, explicit))
         raise ValueError(f"in folder mode {names} take no PATH: files are named after each pair")
-    pairs = _list_pairs(args.left, args.right)
-    if args.output.resolve() in (args.left.resolve(), args.right.resolve()):
-        raise ValueError(
-            f"OUT must not be an input folder (its images would be overwritten): {args.output}"
-        )
-    args.output.mkdir(parents=True, exist_ok=True)
-    matcher = _make_matcher(args)
-    timings = []
-    for left_path, right_path in tqdm(pairs, desc="ltnet predict", unit="pair", file=sys.stderr):
-        left, right = read_image(left_path), read_image(right_path)
-        start = time.perf_counter()
-        disp = matcher.compute(left, right)
-        timings.append((left_path.name, disp.shape, time.perf_counter() - start))
-        base = args.output / left_path.stem
-        paths = _derived_paths(args, base)
-        _write_outputs(args, disp, left, base.with_suffix(".png"), paths, matcher.max_disp)
-    width = max(len(name) for name, _, _ in timings)
+    calibration = _calibration(args)
+    pairs = pair_folders(args.left, args.right)
+    # The matcher is built after predict_pairs has checked the pairs and OUT.
+    done = predict_pairs(
+        pairs, args.output, lambda: _make_matcher(args), _output_kinds(args),
+        calibration=calibration, vmax=_vmax(args), ply_binary=not args.ply_ascii, progress=True,
+    )
+    width = max(len(prediction.pair.left.name) for prediction in done)
     print(f"{'pair':<{width}}  {'size':>11}  seconds")
-    for name, (height, w), seconds in timings:
-        print(f"{name:<{width}}  {f'{height}x{w}':>11}  {seconds:7.3f}")
-    total = sum(seconds for _, _, seconds in timings)
+    for prediction in done:
+        height, w = prediction.size
+        print(f"{prediction.pair.left.name:<{width}}  {f'{height}x{w}':>11}  {prediction.seconds:7.3f}")
+    total = sum(prediction.seconds for prediction in done)
     print(
-        f"{len(timings)} pairs, {total / len(timings):.3f} s per pair "
+        f"{len(done)} pairs, {total / len(done):.3f} s per pair "
         "(inference only; the first includes warm-up)"
     )
     return EXIT_OK
@@ -352,17 +300,13 @@ def _run_folders(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .inference import MOTORCYCLE_CALIB, load_demo_pair
+    from .io.demo import MOTORCYCLE_CALIBRATION, load_demo_pair
     from .metrics import disparity_metrics
 
-    left, right, gt = load_demo_pair()
-    matcher = _make_matcher(args)
-    start = time.perf_counter()
-    disp = matcher.compute(left, right)
-    seconds = time.perf_counter() - start
     # The pair's own calibration serves --save-depth / --ply unless one is given.
-    paths = _derived_paths(args, args.output.with_suffix(""))
-    _write_outputs(args, disp, left, args.output, paths, matcher.max_disp, MOTORCYCLE_CALIB)
+    calibration = _calibration(args, default=MOTORCYCLE_CALIBRATION)
+    left, right, gt = load_demo_pair()
+    disp, seconds, matcher = _predict_and_write(args, left, right, calibration)
     # skimage marks unknown ground truth with NaN; 0 would be unknown too (no pixel at infinity).
     metrics = disparity_metrics(disp, gt, valid=np.isfinite(gt) & (np.nan_to_num(gt) > 0))
     note = "" if matcher.trained else " (random weights: meaningless)"
@@ -389,7 +333,7 @@ def add_info_parser(subparsers: argparse._SubParsersAction) -> argparse.Argument
 
 def run_info(args: argparse.Namespace) -> int:
     """Handler of ``ltnet info``."""
-    from .inference import runtime_info
+    from .info import runtime_info
 
     info = runtime_info()
     labels = {
@@ -450,7 +394,7 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 def run_export(args: argparse.Namespace) -> int:
     """Handler of ``ltnet export`` (see :func:`add_export_parser`)."""
     from .export import DEFAULT_OPSET, export_onnx
-    from .inference import load_model
+    from .model.loading import load_model
 
     opset = DEFAULT_OPSET if args.opset is None else args.opset
     model = _report_weight_warnings(args, lambda: load_model(args.weights, max_disp=args.max_disp))
@@ -464,6 +408,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------- main
+
 
 # One function per command; append yours (see the module docstring).
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], argparse.ArgumentParser]] = [

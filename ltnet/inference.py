@@ -2,7 +2,7 @@
 
 Shape letters: H x W image size (any size; the network's multiples of 32 are handled here).
 Disparity is in pixels of the left view: the left pixel (y, x) sees the point that the right
-image shows at (y, x - d).
+image shows at (y, x - d). Image files in, output files out: :func:`ltnet.predict.predict_folder`.
 
 Example:
     >>> import numpy as np
@@ -14,8 +14,6 @@ Example:
 from __future__ import annotations
 
 import contextlib
-import os
-import platform
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -51,21 +49,11 @@ __all__ = [
     "StereoMatcher",
     "default_weights_available",
     "load_model",
-    "load_demo_pair",
-    "MOTORCYCLE_CALIB",
-    "runtime_info",
 ]
 
 _UINT8_MAX = 255.0
 _UINT16_MAX = 65535.0
 _ACCEPTED_DTYPES = "uint8, uint16, or float16/32/64 in [0, 1]"
-# The public ops whose native kernels `runtime_info` reports.
-_NATIVE_OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
-# CPU flags (from /proc/cpuinfo) that decide which fp32 / bf16 kernels oneDNN can use.
-_CPU_FLAGS = (
-    "avx2", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16", "avx512_fp16",
-    "amx_tile", "amx_bf16", "amx_int8", "amx_fp16",
-)
 
 
 # ------------------------------------------------------------------------------------- inputs
@@ -380,87 +368,3 @@ class StereoMatcher:
                 # A copy: the output may be a view of the reused input buffers.
                 crop = disp[0, 0, :height, :width].float().numpy()
                 return np.array(crop, dtype=np.float32, order="C", copy=True)
-
-
-# --------------------------------------------------------------------------------------- demo
-
-# Calibration of skimage's Motorcycle (Middlebury 2014, down-sampled 4x; skimage's docstring):
-# focal and principal point in pixels, doffs = cx_right - cx_left, baseline in metres.
-MOTORCYCLE_CALIB = {
-    "focal": 994.978,
-    "cx": 311.193,
-    "cy": 254.877,
-    "doffs": 31.086,
-    "baseline_m": 0.193001,
-}
-def load_demo_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The Middlebury 2014 Motorcycle pair that ships inside scikit-image (no download).
-
-    Returns:
-        (left, right, gt): (500, 741, 3) uint8 RGB images and (500, 741) float32 ground-truth
-        disparity of the left view in pixels, NaN where unknown.
-
-    Raises:
-        ImportError: scikit-image is not installed (``pip install ltnet[demo]``).
-    """
-    try:
-        from skimage import data
-    except ImportError:
-        raise ImportError(
-            "the demo pair comes from scikit-image, which is not installed: "
-            "pip install scikit-image (or ltnet[demo])"
-        ) from None
-    left, right, gt = data.stereo_motorcycle()
-    return left, right, np.asarray(gt, dtype=np.float32)
-
-
-# --------------------------------------------------------------------------------- environment
-
-
-def _cpuinfo() -> tuple[str, list[str]]:
-    """(CPU model name, the flags of _CPU_FLAGS it has) from /proc/cpuinfo; ("", []) elsewhere."""
-    model, present = "", set()
-    try:
-        with open("/proc/cpuinfo") as file:
-            for line in file:
-                key, _, value = line.partition(":")
-                if key.strip() == "model name" and not model:
-                    model = value.strip()
-                elif key.strip() == "flags":
-                    present = set(value.split())
-                    break
-    except OSError:  # not Linux
-        pass
-    return model, [flag for flag in _CPU_FLAGS if flag in present]
-
-
-def runtime_info() -> dict[str, str]:
-    """What decides speed and correctness here: versions, kernels, weights, threads, CPU.
-
-    Returns:
-        dict of printable values: ``ltnet``, ``torch``, ``built_with_torch``, ``native_kernels``,
-        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability``, ``cpu_flags``.
-    """
-    import ltnet
-    from . import _extension
-
-    try:
-        from . import ops  # noqa: F401  (loads the kernels)
-
-        present = [name for name in _NATIVE_OPS if hasattr(torch.ops.ltnet, name)]
-        missing = [name for name in _NATIVE_OPS if name not in present]
-        kernels = "loaded" if not missing else f"missing {', '.join(missing)}"
-    except ImportError as error:
-        kernels = f"not loaded ({error})"
-    cpu_model, flags = _cpuinfo()
-    return {
-        "ltnet": ltnet.__version__,
-        "torch": torch.__version__,
-        "built_with_torch": str(_extension.BUILT_WITH_TORCH),
-        "native_kernels": kernels,
-        "default_weights": "shipped" if default_weights_available() else "not shipped (random init)",
-        "threads": str(torch.get_num_threads()),
-        "cpu": cpu_model or platform.processor() or platform.machine(),
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "cpu_flags": " ".join(flags) if flags else "unknown",
-    }

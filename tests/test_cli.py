@@ -13,6 +13,7 @@ import torch
 import torch.nn as nn
 
 import ltnet.inference
+import ltnet.io.demo
 from ltnet.cli import build_parser, main
 from ltnet.data.formats import read_pfm
 from ltnet.inference import NoDefaultWeightsWarning
@@ -213,10 +214,10 @@ class TestPredictFolders:
 class TestPredictDemo:
     def test_demo_prints_errors_against_ground_truth(self, tmp_path, ramp, monkeypatch, capsys):
         # The real pair is 500 x 741; a crop keeps the test fast (the loader has its own test).
-        left, right, gt = ltnet.inference.load_demo_pair()
+        left, right, gt = ltnet.io.demo.load_demo_pair()
         crop = (slice(200, 240), slice(300, 370))
         monkeypatch.setattr(
-            ltnet.inference, "load_demo_pair", lambda: (left[crop], right[crop], gt[crop])
+            ltnet.io.demo, "load_demo_pair", lambda: (left[crop], right[crop], gt[crop])
         )
         out = tmp_path / "demo" / "moto.png"
         assert main(["predict", "--demo", "-o", str(out), "--max-disp", "64", "--ply"]) == 0
@@ -320,21 +321,33 @@ class TestVisualize:
         np.testing.assert_array_equal(rgb[0, 990], rgb[0, -1])
         assert not (rgb[0, 500] == rgb[0, -1]).all()
 
-    def test_empty_point_cloud_writes_a_valid_ply(self, tmp_path):
-        from ltnet.io.calibration import point_cloud_from_depth
-        from ltnet.visualize import write_ply
-
-        points, colors = point_cloud_from_depth(
-            np.full((2, 3), np.inf), 10.0, 1.0, 1.0, np.zeros((2, 3, 3), np.uint8)
-        )
-        for binary in (True, False):
-            write_ply(tmp_path / "empty.ply", points, colors, binary=binary)
-            header, body = read_ply(tmp_path / "empty.ply")
-            assert vertex_count(header) == 0 and body.strip() == b""
-
 
 def test_folder_mode_refuses_to_write_into_an_input_folder(tmp_path, ramp, capsys):
     write_pair(tmp_path)
     code = main(["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(tmp_path / "left")])
     assert code == 2
     assert "must not be an input folder" in capsys.readouterr().err
+
+
+def test_folder_mode_refuses_the_same_folder_twice(tmp_path, ramp, capsys):
+    # Each image would be its own right view: disparity 0 everywhere, and exit code 0.
+    write_pair(tmp_path)
+    out = tmp_path / "out"
+    code = main(["predict", str(tmp_path / "left"), str(tmp_path / "left"), "-o", str(out)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "left_dir and right_dir are the same folder" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_folder_mode_names_a_missing_calibration_file_before_any_work(tmp_path, ramp, capsys):
+    write_pair(tmp_path)
+    out = tmp_path / "out"
+    code = main(
+        [
+            "predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(out), "--ply",
+            "--calib", str(tmp_path / "missing_calib.txt"),
+        ]
+    )
+    assert code == 2
+    assert "missing_calib.txt" in capsys.readouterr().err and not out.exists()

@@ -19,8 +19,8 @@ from ltnet.inference import (
     PreliminaryWeightsWarning,
     StereoMatcher,
     default_weights_available,
-    load_demo_pair,
 )
+from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
 from ltnet.model.checkpoint import read_checkpoint
 

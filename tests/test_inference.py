@@ -17,9 +17,9 @@ from ltnet.inference import (
     IMAGENET_STD,
     NoDefaultWeightsWarning,
     StereoMatcher,
-    load_demo_pair,
     load_model,
 )
+from ltnet.io.demo import load_demo_pair
 from ltnet.model import LTNet
 from ltnet.model.loading import NO_DEFAULT_WEIGHTS_MESSAGE
 

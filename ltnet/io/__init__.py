@@ -1,9 +1,12 @@
 """Prediction I/O: the pairs to predict, their calibration, and the files a prediction writes.
 
-Submodules: :mod:`~ltnet.io.calibration` (:class:`Calibration`, calibration files, disparity ->
-depth -> points).
+Submodules: :mod:`~ltnet.io.pairs` (reading a pair of images, pairing the files of folders),
+:mod:`~ltnet.io.calibration` (:class:`Calibration`, calibration files, disparity -> depth ->
+points), :mod:`~ltnet.io.outputs` (every output kind: colour PNG, npy, pfm, 16-bit PNG, depth,
+PLY), :mod:`~ltnet.io.demo` (the Motorcycle pair). :func:`ltnet.predict.predict_folder` puts them
+together with a :class:`~ltnet.inference.StereoMatcher`.
 
-Names are imported on first use.
+Names are imported on first use: the command line reads :data:`OUTPUT_KINDS` without numpy.
 """
 
 from __future__ import annotations
@@ -12,6 +15,11 @@ from .._lazy import lazy_exports
 
 # public name -> the submodule that defines it
 _EXPORTS = {
+    "IMAGE_SUFFIXES": ".pairs",
+    "ImagePair": ".pairs",
+    "read_pair": ".pairs",
+    "pair_folders": ".pairs",
+    "check_pairs": ".pairs",
     "Calibration": ".calibration",
     "CalibrationFormat": ".calibration",
     "CALIBRATION_FORMATS": ".calibration",
@@ -19,8 +27,20 @@ _EXPORTS = {
     "read_middlebury_calib": ".calibration",
     "depth_from_disparity": ".calibration",
     "point_cloud_from_depth": ".calibration",
+    "OutputKind": ".outputs",
+    "OUTPUT_KINDS": ".outputs",
+    "DEFAULT_OUTPUTS": ".outputs",
+    "DEPTH_SUFFIXES": ".outputs",
+    "check_outputs": ".outputs",
+    "output_paths": ".outputs",
+    "write_npy": ".outputs",
+    "write_depth": ".outputs",
+    "write_point_cloud": ".outputs",
+    "write_outputs": ".outputs",
+    "MOTORCYCLE_CALIBRATION": ".demo",
+    "load_demo_pair": ".demo",
 }
-_SUBMODULES = ("calibration",)
+_SUBMODULES = ("pairs", "calibration", "outputs", "demo")
 
 __all__ = [*_EXPORTS, *_SUBMODULES]
 
