@@ -10,8 +10,9 @@ Adding a command (``train``, ``evaluate``, ``export``...):
    adds the arguments and ``set_defaults(handler=<function(args) -> int>)``;
 2. append it to :data:`SUBCOMMANDS`.
 
-Handlers import what they need inside the function, so ``ltnet --help`` stays quick, and return
-an exit code. For a user error (missing file, bad value) they raise ``OSError`` or
+This module imports no torch, numpy or OpenCV (``python -c "import ltnet.cli"`` stays quick):
+handlers import what they need inside the function and return an exit code
+(:mod:`ltnet.exit_codes`). For a user error (missing file, bad value) they raise ``OSError`` or
 ``ValueError`` with a message naming the culprit: :func:`main` prints it as one line,
 ``ltnet <command>: error: <message>``, and exits with 2, without a traceback.
 """
@@ -19,14 +20,16 @@ an exit code. For a user error (missing file, bad value) they raise ``OSError`` 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
-from .train import commands as train_commands
+from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE
 
 __all__ = [
     "SUBCOMMANDS",
@@ -37,10 +40,6 @@ __all__ = [
     "add_export_parser",
 ]
 
-# Exit codes: 2 for user errors, as argparse uses for usage errors.
-EXIT_OK = 0
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
 # Set by an option given without a path: the file is named after the colour PNG.
 _DERIVED = True
 # The options that name an output file (their argparse dest), each with an optional PATH, and the
@@ -98,12 +97,12 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
     )
     model.add_argument(
-        "--max-disp", type=int, default=192, metavar="N",
-        help="disparity search range in pixels, a multiple of 32 (default: 192)",
+        "--max-disp", type=int, default=DEFAULT_MAX_DISP, metavar="N",
+        help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
     )
     model.add_argument(
-        "--precision", choices=("fp32", "bf16"), default="fp32",
-        help="bf16 runs under CPU autocast (default: fp32)",
+        "--precision", choices=PRECISIONS, default="fp32",
+        help="bf16 runs under CPU autocast (default: %(default)s)",
     )
     model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
 
@@ -376,15 +375,15 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     )
     parser.add_argument(
         "--height", type=int, default=EXPORT_HEIGHT, metavar="H",
-        help=f"input height, a multiple of 32 (default: {EXPORT_HEIGHT})",
+        help=f"input height, a multiple of {SIZE_MULTIPLE} (default: %(default)s)",
     )
     parser.add_argument(
         "--width", type=int, default=EXPORT_WIDTH, metavar="W",
-        help=f"input width, a multiple of 32 and >= --max-disp (default: {EXPORT_WIDTH})",
+        help=f"input width, a multiple of {SIZE_MULTIPLE} and >= --max-disp (default: %(default)s)",
     )
     parser.add_argument(
-        "--max-disp", type=int, default=192, metavar="N",
-        help="disparity search range in pixels, a multiple of 32 (default: 192)",
+        "--max-disp", type=int, default=DEFAULT_MAX_DISP, metavar="N",
+        help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
     )
     parser.add_argument("--opset", type=int, default=None, metavar="N", help="ONNX opset, >= 18 (default: 18)")
     parser.set_defaults(handler=run_export)
@@ -410,16 +409,27 @@ def run_export(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------- main
 
 
+def _train_command(name: str) -> Callable[[argparse._SubParsersAction], argparse.ArgumentParser]:
+    """``ltnet.train.commands.<name>``, imported when the parser is built rather than with this
+    module (``import ltnet.cli`` must not import the training code)."""
+
+    def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+        return getattr(importlib.import_module("ltnet.train.commands"), name)(subparsers)
+
+    add_parser.__name__ = add_parser.__qualname__ = name
+    return add_parser
+
+
 # One function per command; append yours (see the module docstring).
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], argparse.ArgumentParser]] = [
     add_predict_parser,
     add_info_parser,
     add_export_parser,
-    train_commands.add_train_parser,
-    train_commands.add_evaluate_parser,
-    train_commands.add_distill_parser,
-    train_commands.add_teacher_labels_parser,
-    train_commands.add_cross_validate_parser,
+    _train_command("add_train_parser"),
+    _train_command("add_evaluate_parser"),
+    _train_command("add_distill_parser"),
+    _train_command("add_teacher_labels_parser"),
+    _train_command("add_cross_validate_parser"),
 ]
 
 
