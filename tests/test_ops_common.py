@@ -359,7 +359,8 @@ class TestBuild:
         monkeypatch.setattr(ltnet._extension, "BUILT_WITH_TORCH", f"{release}+cu128")
         ltnet._extension.load()
 
-    def test_import_ltnet_fails_in_a_fresh_process_when_built_with_another_torch(self):
+    def test_import_ltnet_ops_fails_in_a_fresh_process_when_built_with_another_torch(self):
+        # `import ltnet` alone loads no kernels (nor torch); the check runs where they load.
         script = textwrap.dedent(
             """
             import sys, types
@@ -367,7 +368,7 @@ class TestBuild:
             info.TORCH_VERSION = "2.12.0+cpu"
             sys.modules["ltnet._build_info"] = info
             try:
-                import ltnet
+                import ltnet.ops
             except ImportError as error:
                 print("ImportError:", error)
             else:
