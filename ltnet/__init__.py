@@ -5,6 +5,7 @@ The front door::
     import ltnet
     matcher = ltnet.StereoMatcher()                  # the shipped default weights
     disparity = matcher.compute(left, right)         # (H, W) float32, pixels of the left view
+    ltnet.predict_folder("lefts/", "rights/", "out/", matcher, outputs=("png", "npy"))
 
 Names are imported on first use (``import ltnet`` alone does not import torch, so the command
 line starts quickly). ``import ltnet`` does check that the native kernels were built against the
@@ -14,8 +15,7 @@ kernels themselves load with :mod:`ltnet.ops`.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ._lazy import lazy_exports
 
 from ._extension import check_torch_release as _check_torch_release
 
@@ -27,8 +27,16 @@ _check_torch_release()
 _EXPORTS = {
     # inference
     "StereoMatcher": "ltnet.inference",
-    "load_demo_pair": "ltnet.inference",
-    "runtime_info": "ltnet.inference",
+    "predict_folder": "ltnet.predict",
+    "runtime_info": "ltnet.info",
+    # prediction I/O
+    "read_pair": "ltnet.io.pairs",
+    "pair_folders": "ltnet.io.pairs",
+    "Calibration": "ltnet.io.calibration",
+    "read_calibration": "ltnet.io.calibration",
+    "depth_from_disparity": "ltnet.io.calibration",
+    "write_outputs": "ltnet.io.outputs",
+    "load_demo_pair": "ltnet.io.demo",
     # the network and its weights
     "LTNet": "ltnet.model.ltnet",
     "load_model": "ltnet.model.loading",
@@ -39,23 +47,12 @@ _EXPORTS = {
     # results
     "disparity_metrics": "ltnet.metrics",
     "colorize_disparity": "ltnet.visualize",
-    "depth_from_disparity": "ltnet.visualize",
     "export_onnx": "ltnet.export",
 }
-_SUBMODULES = ("ops", "model", "data", "train", "inference", "metrics", "visualize", "export", "cli")
+_SUBMODULES = (
+    "ops", "model", "data", "train", "inference", "predict", "io", "info", "metrics", "visualize", "export", "cli",
+)
 
 __all__ = ["__version__", *_EXPORTS, *_SUBMODULES]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _SUBMODULES:
-        return importlib.import_module(f"{__name__}.{name}")
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name]), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS, _SUBMODULES)
