@@ -140,11 +140,6 @@ class TestImportCost:
         )
         assert not {"torch", "numpy", "cv2"} & imported
 
-    @pytest.mark.xfail(
-        reason="ltnet/train/__init__.py imports the training code (torch) eagerly; remove this "
-        "marker once it loads lazily (the train branch)",
-        strict=False,
-    )
     def test_ltnet_help_imports_no_torch(self):
         assert "torch" not in _imports_after(
             """

@@ -24,46 +24,35 @@ The names below are imported on first use, so the command line can build its par
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .._lazy import lazy_exports
 
 # name -> submodule that defines it. The function ``evaluate`` is not among them: the name is
 # the submodule :mod:`ltnet.train.evaluate` (use ``ltnet.train.evaluate.evaluate``).
 _EXPORTS = {
-    "TrainConfig": "config",
-    "DistillConfig": "config",
-    "make_config": "config",
-    "make_distill_config": "config",
-    "LTNetLoss": "losses",
-    "LOSS_WEIGHTS": "losses",
-    "OUTPUT_NAMES": "losses",
-    "Trainer": "trainer",
-    "build_model": "trainer",
-    "Objective": "objectives",
-    "SupervisedObjective": "objectives",
-    "Scorer": "scorers",
-    "DisparityScorer": "scorers",
-    "EvaluationResult": "evaluate",
-    "CrossValidationResult": "evaluate",
-    "evaluate_model": "evaluate",
-    "cross_validate": "evaluate",
-    "TeacherLabelDataset": "distill",
-    "generate_teacher_labels": "distill",
-    "make_teacher": "distill",
-    "sgbm_disparity": "distill",
-    "run_distillation": "distill",
+    "TrainConfig": ".config",
+    "DistillConfig": ".config",
+    "make_config": ".config",
+    "make_distill_config": ".config",
+    "LTNetLoss": ".losses",
+    "LOSS_WEIGHTS": ".losses",
+    "OUTPUT_NAMES": ".losses",
+    "Trainer": ".trainer",
+    "build_model": ".trainer",
+    "Objective": ".objectives",
+    "SupervisedObjective": ".objectives",
+    "Scorer": ".scorers",
+    "DisparityScorer": ".scorers",
+    "EvaluationResult": ".evaluate",
+    "CrossValidationResult": ".evaluate",
+    "evaluate_model": ".evaluate",
+    "cross_validate": ".evaluate",
+    "TeacherLabelDataset": ".distill",
+    "generate_teacher_labels": ".distill",
+    "make_teacher": ".distill",
+    "sgbm_disparity": ".distill",
+    "run_distillation": ".distill",
 }
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
