@@ -22,6 +22,7 @@ import pytest
 import torch
 
 from ltnet.data.formats import write_pfm
+from ltnet.model import LTNet
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
 from ltnet.train import commands
 from ltnet.train.config import SCHEDULES, make_config, make_distill_config
@@ -416,3 +417,41 @@ def test_a_signal_asks_the_loop_to_stop_and_a_second_one_interrupts():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) is not stop._handle
+
+
+
+class TestFastPath:
+    def test_channels_last_learns_the_numbers_of_the_plain_path(self, data, tmp_path):
+        """The default fast path (channels-last convolutions) and the plain path (--no-channels-last),
+        fp32, from the same trained weights over the same batches: the same losses and weights up
+        to float rounding. (From a random initialisation the train-mode BatchNorms over 2 x 4
+        pixels at 1/32 amplify rounding into 1e-4 relative loss differences at the first step.)"""
+        from ltnet.model.loading import _default_weights
+
+        if not _default_weights().is_file():
+            pytest.skip("no shipped default weights to start from")
+        runs = {}
+        for name, extra in (("fast", []), ("plain", ["--no-channels-last"])):
+            out = tmp_path / name
+            code = run_cli(["train", *tiny(data), "--steps", "3", "--out", out, "--log-every", "1", "--lr", "1e-5",
+                            "--init-weights", str(_default_weights()), *extra])
+            assert code == 0
+            runs[name] = (log_rows(out / "log.csv"), weights(out / "final.pt"))
+        (fast_log, fast_weights), (plain_log, plain_weights) = runs["fast"], runs["plain"]
+        # Measured: the logged losses equal to all 6 printed digits at every step.
+        for a, b in zip(fast_log, plain_log, strict=True):
+            assert float(a["loss"]) == pytest.approx(float(b["loss"]), rel=1e-4)
+        # An Adam step moves a weight by about lr whatever its gradient's size, so a rounding-level
+        # gradient difference can at worst move a weight 2 lr per step the other way; measured: a
+        # largest difference of 4.5e-5 after 3 steps at lr 1e-5 (bound 6e-5). BatchNorm buffers
+        # follow the batch statistics: measured 3e-5.
+        lr, steps = 1e-5, 3
+        parameters = {name for name, _ in LTNet(max_disp=MAX_DISP).named_parameters()}
+        assert fast_weights.keys() == plain_weights.keys()
+        for key, value in fast_weights.items():
+            if not value.is_floating_point():
+                assert torch.equal(value, plain_weights[key]), key
+            elif key in parameters:
+                assert (value - plain_weights[key]).abs().max().item() <= 2 * steps * lr, key
+            else:
+                torch.testing.assert_close(value, plain_weights[key], rtol=1e-4, atol=1e-4, msg=key)

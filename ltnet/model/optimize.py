@@ -48,6 +48,7 @@ __all__ = [
     "CHANNELS_LAST_MIN_CHANNELS",
     "conv_bn_pairs",
     "optimize_for_inference",
+    "to_channels_last",
 ]
 
 # A convolution is made channels-last only when its input and output both have at least this many
@@ -128,11 +129,31 @@ def _convolutions(model: nn.Module) -> Iterator[_ConvNd]:
     return (m for m in model.modules() if isinstance(m, _ConvNd))
 
 
-def _to_channels_last(model: nn.Module, min_channels: int) -> None:
+def to_channels_last(
+    model: nn.Module, min_channels: int = CHANNELS_LAST_MIN_CHANNELS, spatial_dims: tuple[int, ...] = (2, 3)
+) -> nn.Module:
+    """Store the weights of ``model``'s convolutions channels-last, in place.
+
+    oneDNN then runs those convolutions channels-last and produces channels-last activations,
+    which the following convolutions, BatchNorms and activations consume without reordering.
+    The values do not change, only their layout; training keeps it (the optimiser updates the
+    weights in place, Adam's state follows their layout).
+
+    Args:
+        model: the network.
+        min_channels: only convolutions with at least this many input and output channels.
+            Default: :data:`CHANNELS_LAST_MIN_CHANNELS`.
+        spatial_dims: which convolutions: 2 (``channels_last``) and / or 3 (``channels_last_3d``).
+
+    Returns:
+        ``model``.
+    """
     for conv in _convolutions(model):
+        spatial = conv.weight.dim() - 2
         memory_format = _MEMORY_FORMATS.get(conv.weight.dim())
-        if memory_format is not None and min(conv.in_channels, conv.out_channels) >= min_channels:
+        if spatial in spatial_dims and memory_format is not None and min(conv.in_channels, conv.out_channels) >= min_channels:
             conv.to(memory_format=memory_format)
+    return model
 
 
 def _cast_input_to_weight_dtype(module: _ConvNd, args: tuple) -> tuple:
@@ -189,7 +210,7 @@ def optimize_for_inference(
     with torch.no_grad():
         _fold_batchnorms(optimized)
         if channels_last:
-            _to_channels_last(optimized, channels_last_min_channels)
+            to_channels_last(optimized, channels_last_min_channels)
         if precision == "bf16":
             _to_bf16(optimized)
     return optimized.eval()  # again: the Identity modules that replace the BNs start in train mode

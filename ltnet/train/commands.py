@@ -228,6 +228,8 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--device", choices=DEVICES, help="auto: CUDA when available")
     run.add_argument("--precision", choices=PRECISIONS,
                      help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32")
+    run.add_argument("--no-channels-last", dest="channels_last", action="store_false",
+                     help="keep the convolutions channels-first (the plain path; the fast path is channels-last)")
     run.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     run.add_argument("--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)")
 

@@ -120,6 +120,9 @@ class TrainConfig:
         precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the losses,
             the disparity regressions and the optimiser stay float32); about 1.5x faster on CPUs
             with AVX-512 BF16 / AMX, measured 1.98 vs 3.08 s per step at 2x192x384.
+        channels_last: on the CPU, keep the 2-D convolutions' weights, and so the activations
+            they make, channels-last (:func:`ltnet.model.optimize.to_channels_last`): the same
+            numbers to float rounding, faster steps (``python -m bench.train``).
         progress: show the tqdm bar.
         tensorboard: also log to TensorBoard (``out/tensorboard``) when it is installed.
     """
@@ -165,6 +168,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     precision: str = "fp32"
+    channels_last: bool = True
     progress: bool = True
     tensorboard: bool = False
 
@@ -310,7 +314,7 @@ _INT = {"val_every", "val_limit", "synthetic_length", "max_disp", "steps", "epoc
         "warmup_steps", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
         "stage1_steps", "stage1_epochs", "stage2_steps", "stage2_epochs"}
 _FLOAT = {"occlusion_prob", "lr", "gamma", "min_lr", "weight_decay", "grad_clip", "stage2_lr", "label_png_scale"}
-_BOOL = {"jitter", "reference_ops", "progress", "tensorboard", "exclude_water"}
+_BOOL = {"jitter", "reference_ops", "progress", "tensorboard", "exclude_water", "channels_last"}
 _DICT = {"dataset_args", "val_dataset_args"}
 _ALIASES = {"list": "list_file", "val_list_file": "val_list"}
 

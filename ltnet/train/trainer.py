@@ -30,6 +30,8 @@ import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset
 
+from ltnet.model.optimize import to_channels_last
+
 from . import checkpoints as ckpt
 from .config import ADAM_BETAS, TrainConfig
 from .data import EpochSampler, ItemSeededDataset, build_train_dataset, build_val_dataset
@@ -43,6 +45,10 @@ __all__ = ["Trainer", "build_model", "MAX_CONSECUTIVE_SKIPS"]
 
 # Give up after this many consecutive steps with a non-finite gradient (diverged, or bad data).
 MAX_CONSECUTIVE_SKIPS = 20
+# The fast path's layout (config.channels_last): every 2-D convolution channels-last; the 3-D
+# hourglass stays channels-first. Chosen by bench.train (docs/training_speed.md).
+TRAIN_CHANNELS_LAST_MIN_CHANNELS = 1
+TRAIN_CHANNELS_LAST_DIMS = (2,)
 # The attributes the trainer reads from its objective and its scorer.
 _OBJECTIVE_ATTRIBUTES = ("train_mode", "components", "progress")
 _SCORER_ATTRIBUTES = ("name", "columns", "scalars")
@@ -155,6 +161,10 @@ class Trainer:
         self.out = Path(config.out)
 
         self.model = (model if model is not None else build_model(config)).to(self.device)
+        if config.channels_last and self.device.type == "cpu":
+            # The fast path on CPUs: oneDNN's channels-last convolutions, forward and backward
+            # (measured in bench.train); layout only, the values stay.
+            to_channels_last(self.model, TRAIN_CHANNELS_LAST_MIN_CHANNELS, TRAIN_CHANNELS_LAST_DIMS)
         self.network: nn.Module = self.model
         if self.dist.distributed:
             from torch.nn.parallel import DistributedDataParallel
