@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import socket
@@ -377,6 +378,16 @@ class TestConfig:
         factor = make_lr_lambda(config, steps_per_epoch=1, total_steps=100)
         assert factor(0) == pytest.approx(0.1 * 1.0) and factor(100) == pytest.approx(0.1)
 
+    def test_cosine_warm_restarts_return_to_the_full_lr_every_cycle(self):
+        config = make_config(overrides={"dataset": "synthetic", "schedule": "cosine", "steps": 100, "cycle_steps": 40,
+                                        "min_lr": 1e-4, "lr": 1e-3, "crop": (64, 128), "max_disp": 32})
+        factor = make_lr_lambda(config, steps_per_epoch=1, total_steps=100)
+        # floor 0.1; half-way through a cycle the cosine is at (1 + 0.1) / 2.
+        assert [factor(s) for s in (0, 20, 40, 60, 80)] == pytest.approx([1.0, 0.55, 1.0, 0.55, 1.0])
+        assert factor(39) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 39 / 40)))
+        with pytest.raises(ValueError, match="--cycle-steps must be >= 0"):
+            make_config(overrides={"dataset": "synthetic", "steps": 1, "cycle_steps": -1})
+
 
 class _SignalOnRead(torch.utils.data.Dataset):
     """Sends SIGTERM to this process when item ``at`` is read (as `kill PID` would)."""
@@ -418,6 +429,46 @@ def test_a_signal_asks_the_loop_to_stop_and_a_second_one_interrupts():
             os.kill(os.getpid(), signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) is not stop._handle
 
+
+
+class TestWeightAverage:
+    def test_average_of_hand_computed_updates(self):
+        from ltnet.train.averaging import WeightAverage
+
+        model = torch.nn.Linear(1, 1, bias=False)
+        with torch.no_grad():
+            model.weight.fill_(0.0)
+        average = WeightAverage(model, decay=0.5)
+        with torch.no_grad():
+            model.weight.fill_(1.0)
+        for _ in range(3):
+            average.update(model)
+        # 0 -> 0.5 -> 0.75 -> 0.875: 1 - 0.5 ** 3
+        assert average.model.weight.item() == pytest.approx(0.875) and average.updates == 3
+        assert model.weight.item() == 1.0
+        with pytest.raises(ValueError, match="decay must be in"):
+            WeightAverage(model, decay=1.0)
+
+    def test_run_validates_ships_and_resumes_the_average(self, data, tmp_path):
+        options = [*tiny(data), "--steps", "4", "--log-every", "1", "--ema-decay", "0.5", "--snapshot-every", "2",
+                   "--checkpoint-every", "2"]
+        assert run_cli(["train", *options, "--out", tmp_path / "a"]) == 0
+        run = tmp_path / "a"
+        last = torch.load(run / "last.pt", map_location="cpu", weights_only=True)
+        assert last["average"]["updates"] == 4
+        # final.pt and the snapshot beside step 4 hold the average, not the trained weights.
+        assert_same_weights(weights(run / "final.pt"), last["average"]["state_dict"])
+        assert_same_weights(weights(run / "ema_step_00000004.pt"), last["average"]["state_dict"])
+        assert not all(torch.equal(v, last["state_dict"][k]) for k, v in last["average"]["state_dict"].items())
+        # Resuming from step 2 rebuilds the same average.
+        (tmp_path / "b").mkdir()
+        (tmp_path / "b" / "step_00000002.pt").write_bytes((run / "step_00000002.pt").read_bytes())
+        assert run_cli(["train", *options, "--out", tmp_path / "b", "--resume"]) == 0
+        assert_same_weights(weights(tmp_path / "b" / "final.pt"), weights(run / "final.pt"))
+
+    def test_bad_decay_is_named(self):
+        with pytest.raises(ValueError, match="--ema-decay must be in"):
+            make_config(overrides={"dataset": "synthetic", "steps": 1, "ema_decay": 1.5})
 
 
 class TestFastPath:

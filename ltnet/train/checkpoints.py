@@ -46,6 +46,7 @@ __all__ = [
     "resume_checkpoint",
     "config_changes",
     "prune_snapshots",
+    "AVERAGE_SNAPSHOT_PATTERN",
 ]
 
 TRAIN_CHECKPOINT_FORMAT = "ltnet-train-v1"
@@ -55,6 +56,10 @@ BEST_WEIGHTS = "best.pt"
 SNAPSHOT_PATTERN = "step_{:08d}.pt"
 # Matches every SNAPSHOT_PATTERN name; zero-padded steps sort by name.
 SNAPSHOT_GLOB = "step_*.pt"
+# With a weight average (--ema-decay) each snapshot also writes the averaged weights, an
+# LTNet.save file that StereoMatcher and load_model take.
+AVERAGE_SNAPSHOT_PATTERN = "ema_step_{:08d}.pt"
+AVERAGE_SNAPSHOT_GLOB = "ema_step_*.pt"
 # Options whose change between a checkpoint and the resumed run is worth a warning.
 RESUME_CHECKED_KEYS = ("dataset", "max_disp", "batch_size", "crop", "lr", "schedule", "seed")
 
@@ -130,6 +135,7 @@ def training_state(
     best: Mapping[str, Any] | None,
     world_size: int,
     config: TrainConfig,
+    average: Any = None,
 ) -> dict[str, Any]:
     """The training checkpoint (what ``last.pt`` and ``step_<N>.pt`` hold).
 
@@ -141,6 +147,7 @@ def training_state(
         best: the best validation so far (``{<score name>: value, "step": N}``) or None.
         world_size: processes of the run.
         config: the run's config.
+        average: the run's :class:`~ltnet.train.averaging.WeightAverage`, or None.
     """
     metadata = model.metadata() if hasattr(model, "metadata") else {}
     return {
@@ -155,13 +162,15 @@ def training_state(
         "world_size": world_size,
         "rng": rng_state(),
         "config": config.to_dict(),
+        **({"average": average.state_dict()} if average is not None else {}),
     }
 
 
 def restore_training_state(
-    state: Mapping[str, Any], model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any
+    state: Mapping[str, Any], model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any, average: Any = None
 ) -> dict[str, Any]:
-    """Load a :func:`training_state` into ``model``, ``optimizer``, ``scheduler`` and the RNGs.
+    """Load a :func:`training_state` into ``model``, ``optimizer``, ``scheduler``, the RNGs and
+    ``average`` (a checkpoint without an average restarts it from the loaded weights).
 
     Returns:
         ``{"step": int, "elapsed_s": float, "best": dict or None}``: the run's progress.
@@ -169,6 +178,11 @@ def restore_training_state(
     model.load_state_dict(state["state_dict"])
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])
+    if average is not None:
+        if "average" in state:
+            average.load_state_dict(state["average"])
+        else:
+            average.model.load_state_dict(model.state_dict())
     set_rng_state(state["rng"])
     return {"step": int(state["step"]), "elapsed_s": float(state.get("elapsed_s", 0.0)), "best": state.get("best")}
 
@@ -243,5 +257,6 @@ def config_changes(previous: Mapping[str, Any], config: TrainConfig) -> list[str
 def prune_snapshots(out: str | os.PathLike, keep: int) -> None:
     """Delete all but the newest ``keep`` snapshots ``step_*.pt`` in ``out`` (0: keep all)."""
     if keep:
-        for old in sorted(Path(out).glob(SNAPSHOT_GLOB))[:-keep]:
-            old.unlink()
+        for pattern in (SNAPSHOT_GLOB, AVERAGE_SNAPSHOT_GLOB):
+            for old in sorted(Path(out).glob(pattern))[:-keep]:
+                old.unlink()

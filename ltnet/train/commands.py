@@ -209,8 +209,11 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     opt.add_argument("--gamma", type=float, help="lr decay factor at each milestone (omitted: the preset's)")
     opt.add_argument("--warmup-steps", type=int, metavar="N", help="linear warm-up steps")
     opt.add_argument("--min-lr", type=float, metavar="LR", help="final lr of the cosine schedule")
+    opt.add_argument("--cycle-steps", type=int, metavar="N", help="restart the cosine schedule every N steps (0: no restarts)")
     opt.add_argument("--weight-decay", type=float, metavar="W", help="Adam weight decay")
     opt.add_argument("--grad-clip", type=float, metavar="NORM", help="clip the gradient norm (omitted: no clipping)")
+    opt.add_argument("--ema-decay", type=float, metavar="DECAY",
+                     help="validate and write the exponential moving average of the weights (e.g. 0.999; 0: none)")
 
     run = parser.add_argument_group("run")
     run.add_argument("--out", metavar="DIR", help="output folder")

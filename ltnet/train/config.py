@@ -104,6 +104,8 @@ class TrainConfig:
         gamma: the decay factor (default: the preset's).
         warmup_steps: linear warm-up steps.
         min_lr: the cosine schedule's final lr.
+        cycle_steps: the cosine schedule restarts from ``lr`` every N steps (warm restarts,
+            SGDR); 0: one cosine over the whole run.
         weight_decay: Adam's L2 penalty.
         grad_clip: clip the gradient norm to this (None: no clipping).
         out: output folder (checkpoints, log.csv, config.json, summary.json).
@@ -120,6 +122,9 @@ class TrainConfig:
         precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the losses,
             the disparity regressions and the optimiser stay float32); about 1.5x faster on CPUs
             with AVX-512 BF16 / AMX, measured 1.98 vs 3.08 s per step at 2x192x384.
+        ema_decay: keep an exponential moving average of the weights with this decay (e.g.
+            0.999; 0: none). The average is what validation scores and what ``best.pt``,
+            ``final.pt`` and ``ema_step_<N>.pt`` (beside each snapshot) hold.
         channels_last: on the CPU, keep the 2-D convolutions' weights, and so the activations
             they make, channels-last (:func:`ltnet.model.optimize.to_channels_last`): the same
             numbers to float rounding, faster steps (``python -m bench.train``).
@@ -155,6 +160,7 @@ class TrainConfig:
     gamma: float | None = None
     warmup_steps: int = 0
     min_lr: float = 0.0
+    cycle_steps: int = 0
     weight_decay: float = 0.0
     grad_clip: float | None = None
     out: str = "runs/train"
@@ -168,6 +174,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     precision: str = "fp32"
+    ema_decay: float = 0.0
     channels_last: bool = True
     progress: bool = True
     tensorboard: bool = False
@@ -243,6 +250,10 @@ class TrainConfig:
             raise ValueError(f"--grad-clip must be > 0, got {self.grad_clip}")
         if self.weight_decay < 0:
             raise ValueError(f"--weight-decay must be >= 0, got {self.weight_decay}")
+        if self.cycle_steps < 0:
+            raise ValueError(f"--cycle-steps must be >= 0 (0: no restarts), got {self.cycle_steps}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"--ema-decay must be in [0, 1) (0: no average), got {self.ema_decay}")
         for name in ("init_imagenet", "init_weights"):
             path = getattr(self, name)
             if path is not None and not Path(path).is_file():
@@ -311,9 +322,9 @@ def _positive_multiple(name: str, value: Any, multiple: int) -> None:
 
 # Field converters: TOML and argparse give the right kinds mostly; these normalise the rest.
 _INT = {"val_every", "val_limit", "synthetic_length", "max_disp", "steps", "epochs", "batch_size",
-        "warmup_steps", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
+        "warmup_steps", "cycle_steps", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
         "stage1_steps", "stage1_epochs", "stage2_steps", "stage2_epochs"}
-_FLOAT = {"occlusion_prob", "lr", "gamma", "min_lr", "weight_decay", "grad_clip", "stage2_lr", "label_png_scale"}
+_FLOAT = {"occlusion_prob", "lr", "gamma", "min_lr", "weight_decay", "grad_clip", "ema_decay", "stage2_lr", "label_png_scale"}
 _BOOL = {"jitter", "reference_ops", "progress", "tensorboard", "exclude_water", "channels_last"}
 _DICT = {"dataset_args", "val_dataset_args"}
 _ALIASES = {"list": "list_file", "val_list_file": "val_list"}

@@ -29,7 +29,8 @@ def make_lr_lambda(config: TrainConfig, steps_per_epoch: int, total_steps: int) 
         if kind == "constant":
             value = 1.0
         elif kind == "cosine":
-            progress = min(step / max(total_steps, 1), 1.0)
+            cycle = config.cycle_steps
+            progress = (step % cycle) / cycle if cycle else min(step / max(total_steps, 1), 1.0)
             value = floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
         else:
             value = gamma ** sum(step >= m for m in milestones)

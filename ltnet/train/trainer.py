@@ -33,6 +33,7 @@ from torch.utils.data import DataLoader, Dataset
 from ltnet.model.optimize import to_channels_last
 
 from . import checkpoints as ckpt
+from .averaging import WeightAverage
 from .config import ADAM_BETAS, TrainConfig
 from .data import EpochSampler, ItemSeededDataset, build_train_dataset, build_val_dataset
 from .distributed import DistributedContext, device_type, resolve_device, unused_parameters
@@ -166,6 +167,8 @@ class Trainer:
             # (measured in bench.train); layout only, the values stay.
             to_channels_last(self.model, TRAIN_CHANNELS_LAST_MIN_CHANNELS, TRAIN_CHANNELS_LAST_DIMS)
         self.network: nn.Module = self.model
+        # The weights validated and written to best.pt / final.pt: the average when there is one.
+        self.average = WeightAverage(self.model, config.ema_decay) if config.ema_decay else None
         if self.dist.distributed:
             from torch.nn.parallel import DistributedDataParallel
 
@@ -225,12 +228,18 @@ class Trainer:
         """The full training state (what ``last.pt`` holds: :func:`~ltnet.train.checkpoints.training_state`)."""
         return ckpt.training_state(
             self.model, self.optimizer, self.scheduler, step=self.step, elapsed_s=self.elapsed_s, best=self.best,
-            world_size=self.dist.world_size, config=self.config,
+            world_size=self.dist.world_size, config=self.config, average=self.average,
         )
+
+    @property
+    def weights(self) -> nn.Module:
+        """The network that is validated and written to ``best.pt`` / ``final.pt``: the weight
+        average with ``ema_decay``, else the trained model itself."""
+        return self.average.model if self.average is not None else self.model
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore a state written by :meth:`state_dict`."""
-        progress = ckpt.restore_training_state(state, self.model, self.optimizer, self.scheduler)
+        progress = ckpt.restore_training_state(state, self.model, self.optimizer, self.scheduler, self.average)
         self.step, self.elapsed_s, self.best = progress["step"], progress["elapsed_s"], progress["best"]
 
     def save_checkpoint(self, path: str | os.PathLike | None = None) -> Path:
@@ -244,6 +253,8 @@ class Trainer:
     def _save_snapshot(self) -> None:
         """``step_<N>.pt``; the oldest go beyond ``keep_snapshots`` (disk stays bounded)."""
         self.save_checkpoint(self.out / ckpt.SNAPSHOT_PATTERN.format(self.step))
+        if self.dist.is_main and self.average is not None and hasattr(self.average.model, "save"):
+            ckpt.save_weights_atomically(self.average.model, self.out / ckpt.AVERAGE_SNAPSHOT_PATTERN.format(self.step))
         if self.dist.is_main:
             ckpt.prune_snapshots(self.out, self.config.keep_snapshots)
 
@@ -328,6 +339,8 @@ class Trainer:
         finite = bool(torch.isfinite(norm))
         if finite:
             self.optimizer.step()
+            if self.average is not None:
+                self.average.update(self.model)
             self._consecutive_skips = 0
         else:
             self._consecutive_skips += 1
@@ -389,7 +402,7 @@ class Trainer:
         the weights of the lowest score ``scorer.name``."""
         result = None
         if self.dist.is_main and self.val_dataset is not None:
-            result = self.scorer(self.model, self.val_dataset, self.device)
+            result = self.scorer(self.weights, self.val_dataset, self.device)
             self._set_training_mode()
             self.run_log.val_row(self.step, result, self.scorer.scalars)
             self._keep_if_best(result[self.scorer.name])
@@ -400,8 +413,8 @@ class Trainer:
         name = self.scorer.name
         if math.isfinite(score) and (self.best is None or score < self.best[name]):
             self.best = {name: score, "step": self.step}
-            if hasattr(self.model, "save"):
-                ckpt.save_weights_atomically(self.model, self.out / ckpt.BEST_WEIGHTS)
+            if hasattr(self.weights, "save"):
+                ckpt.save_weights_atomically(self.weights, self.out / ckpt.BEST_WEIGHTS)
 
     def _finish(self, completed: bool, last_row: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.dist.broadcast_buffers(self.model)
@@ -409,8 +422,8 @@ class Trainer:
             self.validate()
         self.save_checkpoint()
         final = self.out / ckpt.FINAL_WEIGHTS
-        if completed and self.dist.is_main and hasattr(self.model, "save"):
-            ckpt.save_weights_atomically(self.model, final)
+        if completed and self.dist.is_main and hasattr(self.weights, "save"):
+            ckpt.save_weights_atomically(self.weights, final)
         summary = {
             "completed": completed,
             "step": self.step,

@@ -1,0 +1,175 @@
+"""Training-step benchmark: ``ltnet train``'s step against the published-code stand-in, per part.
+
+    python -m bench.train                                   # 2x256x512 and 2x192x384, fp32 and bf16
+    python -m bench.train --sizes 2x192x384 --precisions bf16 --steps 4 --json out.json
+
+"ours" is the step of ``ltnet train``: a :class:`~ltnet.train.trainer.Trainer` on synthetic data
+(its DataLoader, its objective, its Adam, the fast path the config enables by default). The
+baseline stands in for the published implementation as in ``bench.model``: the same network on
+the plain-torch reference operators, channels-first, the same loss (smooth-L1 on the six outputs)
+and a default ``torch.optim.Adam``, on the very same batch. The two alternate step by step in one
+process from the same initial weights, so the machine's noise hits both alike.
+
+Per step the table splits the time into data (waiting for the DataLoader's next batch; ours only:
+the baseline reuses that batch), forward (network + loss), backward and optimiser (gradient norm,
+Adam, schedule). "step" is forward + backward + optimiser; the speed-up compares steps. The data
+path is timed on its own too: rendering one batch of synthetic pairs with their training
+transform, in the training process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+from ltnet.model import LTNet
+from ltnet.train.config import make_config
+from ltnet.train.objectives import SupervisedObjective
+from ltnet.train.trainer import Trainer
+
+from ._timing import machine_info, print_table, write_json
+
+SIZES = {"2x256x512": (2, 256, 512), "2x192x384": (2, 192, 384)}
+MAX_DISP = 192
+# Goals of the training-throughput issue at 2 x 256x512 / 192, 2 threads: step speed-up over the baseline.
+GOALS = {("2x256x512", "bf16"): 2.0, ("2x256x512", "fp32"): 1.4}
+
+
+def _now() -> float:
+    return time.perf_counter()
+
+
+class PartTimer:
+    """Times one optimiser step in parts: forward (objective), backward, optimiser."""
+
+    def __init__(self, network, model, objective, optimizer, scheduler=None) -> None:
+        self.network, self.model, self.objective = network, model, objective
+        self.optimizer, self.scheduler = optimizer, scheduler
+
+    def __call__(self, batch: Mapping[str, Any]) -> dict[str, float]:
+        t0 = _now()
+        loss, _ = self.objective(self.network, batch)
+        t1 = _now()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        t2 = _now()
+        params = [p for p in self.model.parameters() if p.grad is not None]
+        norm = torch.nn.utils.get_total_norm([p.grad for p in params])
+        if torch.isfinite(norm):
+            self.optimizer.step()
+        if self.scheduler is not None:
+            self.scheduler.step()
+        t3 = _now()
+        return {"forward": t1 - t0, "backward": t2 - t1, "optimizer": t3 - t2}
+
+
+def _trainer(size: str, precision: str, workers: int, out: str) -> Trainer:
+    batch, height, width = SIZES[size]
+    config = make_config(overrides={
+        "dataset": "synthetic", "crop": (height, width), "batch_size": batch, "max_disp": MAX_DISP,
+        "precision": precision, "workers": workers, "steps": 10_000, "lr": 1e-4, "out": out,
+        "progress": False, "checkpoint_every": 1_000_000, "snapshot_every": 0, "jitter": False, "seed": 0,
+    })
+    return Trainer(config)
+
+
+def render_seconds(trainer: Trainer, batches: int) -> float:
+    """Median seconds to make one batch of training samples in this process (render + transform)."""
+    dataset = trainer.loader.dataset
+    size = trainer.config.batch_size
+    times = []
+    for b in range(batches):
+        t0 = _now()
+        for i in range(size):
+            dataset[(0, 10_000 + b * size + i)]
+        times.append(_now() - t0)
+    return statistics.median(times)
+
+
+def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as out:
+        trainer = _trainer(size, precision, workers, out)
+        trainer.network.train()
+        baseline_model = LTNet(max_disp=MAX_DISP, reference_ops=True)
+        baseline_model.load_state_dict(trainer.model.state_dict())
+        baseline_model.train()
+        baseline = PartTimer(
+            baseline_model, baseline_model, SupervisedObjective(MAX_DISP, precision=precision),
+            torch.optim.Adam(baseline_model.parameters(), lr=1e-4),
+        )
+        ours = PartTimer(trainer.network, trainer.model, trainer.objective, trainer.optimizer, trainer.scheduler)
+        loader = iter(trainer.loader)
+        parts: dict[str, list[dict[str, float]]] = {"ours": [], "baseline": []}
+        for step in range(steps + 1):  # the first step of each warms oneDNN's kernel caches up
+            t0 = _now()
+            batch = next(loader)
+            wait = _now() - t0
+            timed_ours = {**ours(batch), "data": wait}
+            timed_baseline = {**baseline(batch), "data": 0.0}
+            if step:
+                parts["ours"].append(timed_ours)
+                parts["baseline"].append(timed_baseline)
+        render = render_seconds(trainer, 3)
+        trainer.close()
+    row: dict[str, Any] = {"size": size, "precision": precision, "workers": workers, "steps": steps,
+                           "render_s": render}
+    for who, timings in parts.items():
+        for part in ("data", "forward", "backward", "optimizer"):
+            row[f"{who}_{part}_s"] = statistics.median(t[part] for t in timings)
+        row[f"{who}_step_s"] = statistics.median(t["forward"] + t["backward"] + t["optimizer"] for t in timings)
+    row["speedup"] = row["baseline_step_s"] / row["ours_step_s"]
+    goal = GOALS.get((size, precision))
+    row["goal"] = f"{goal:.1f}x" if goal else "-"
+    row["met"] = ("yes" if row["speedup"] >= goal else "no") if goal else "-"
+    return row
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
+    parser.add_argument("--precisions", nargs="+", default=["bf16", "fp32"], choices=["fp32", "bf16"])
+    parser.add_argument("--steps", type=int, default=5, help="timed steps per configuration (default 5)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=1, help="DataLoader workers of ours (default 1)")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    info = machine_info()
+    print(f"LTNet training-step benchmark on {info['cpu']}, torch {info['torch']}, commit {info['commit']}, "
+          f"{args.threads} threads")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    rows = []
+    try:
+        for size in args.sizes:
+            for precision in args.precisions:
+                row = bench(size, precision, args.steps, args.workers)
+                rows.append(row)
+                print(f"  {size} {precision}: ours {row['ours_step_s']:.2f} s, baseline {row['baseline_step_s']:.2f} s, "
+                      f"x{row['speedup']:.2f}", flush=True)
+    finally:
+        torch.set_num_threads(previous)
+    print()
+    seconds = ".2f"
+    print_table(rows, [
+        ("size", "batch", ""), ("precision", "precision", ""),
+        ("baseline_forward_s", "baseline fwd s", seconds), ("baseline_backward_s", "bwd s", seconds),
+        ("baseline_optimizer_s", "opt s", seconds), ("baseline_step_s", "step s", seconds),
+        ("ours_data_s", "ours data wait s", ".3f"), ("ours_forward_s", "fwd s", seconds),
+        ("ours_backward_s", "bwd s", seconds), ("ours_optimizer_s", "opt s", seconds),
+        ("ours_step_s", "step s", seconds), ("speedup", "speed-up", ".2f"), ("goal", "goal", ""), ("met", "met", ""),
+    ])
+    print()
+    print_table(rows, [("size", "batch", ""), ("precision", "precision", ""), ("workers", "workers", ""),
+                       ("render_s", "render + transform of one batch, s", ".3f"),
+                       ("ours_data_s", "step's wait for data, s", ".3f")])
+    write_json(args.json, {"machine": info, "threads": args.threads, "max_disp": MAX_DISP, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
