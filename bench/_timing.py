@@ -62,7 +62,12 @@ def machine_info() -> dict:
 
 def print_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> None:
     """columns: (key, header, format spec)."""
-    cells = [[format(row[key], spec) if spec else str(row[key]) for key, _, spec in columns] for row in rows]
+    def cell(row: dict, key: str, spec: str) -> str:
+        if key not in row:
+            return "-"  # a row without this measurement (e.g. the SGBM row of a bf16 column)
+        return format(row[key], spec) if spec else str(row[key])
+
+    cells = [[cell(row, key, spec) for key, _, spec in columns] for row in rows]
     widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h) for i, (_, h, _) in enumerate(columns)]
     print("| " + " | ".join(h.ljust(w) for (_, h, _), w in zip(columns, widths)) + " |")
     print("|" + "|".join("-" * (w + 2) for w in widths) + "|")

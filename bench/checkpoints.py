@@ -1,18 +1,13 @@
-"""Score training checkpoints on real pairs, to choose the one to ship (issue 5's record).
+"""Score training checkpoints on the validation set, to choose the one to ship.
 
-    python -m bench.checkpoints runs/stage2/step_*.pt --oakd DIR --json scores.json --montage m.png
+    python -m bench.checkpoints runs/x/ema_step_*.pt --json scores.json --montage m.png
+    python -m bench.checkpoints ltnet/weights/ltnet_default.pt --bf16
 
-Two real sets nobody trains on:
-
-- Motorcycle (Middlebury 2014, as scikit-image ships it, full size): EPE, bad-3 and D1 against the
-  ground truth, in fp32 (``--bf16`` adds bf16).
-- The OAK-D pairs of the ``stereodemo`` wheel (``pip download stereodemo --no-deps`` and unzip; DIR
-  is its ``stereodemo/datasets/oak-d``): 640x480 greyscale, no ground truth. The score is the
-  photometric error of the left image rebuilt from the right one at the predicted disparity
-  (mean absolute grey-level difference on pixels whose match is inside the right image, after
-  both images' local means are removed, so exposure differences don't count). It cannot tell a
-  right disparity on a textureless wall from a wrong one, so the montage is the real check: per
-  pair, the left image, each checkpoint's disparity and StereoSGBM's, on one colour scale.
+The set and its score are :mod:`bench.validation`'s: Motorcycle, Teddy and the SceneFlow frame
+(EPE, bad-3 against the ground truth) and the OAK-D pairs (photometric proxy; ``--oakd DIR`` or
+``$LTNET_OAKD``, skipped when absent). The **score** of a checkpoint is the mean over the four
+of its error divided by StereoSGBM's: below 1 where it beats SGBM on average. The montage shows,
+per OAK-D pair, the left image, each checkpoint's disparity and SGBM's on one colour scale.
 """
 
 from __future__ import annotations
@@ -25,97 +20,94 @@ import cv2
 import numpy as np
 
 from ltnet.inference import StereoMatcher
-from ltnet.io.demo import load_demo_pair
-from ltnet.metrics import disparity_metrics
-from ltnet.train.distill import sgbm_disparity
 from ltnet.visualize import colorize_disparity
 
 from ._timing import machine_info, print_table, write_json
-
-# The OAK-D pairs' depth range is 1-5 m at fx 451 px and a 7.5 cm baseline: disparities 7-34 px.
-OAKD_SGBM_RANGE = 64
-# Half-size of the box that removes local means before the photometric comparison.
-_MEAN_BOX = 7
-
-
-def oakd_pairs(folder: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(name, left, right) greyscale uint8 pairs of a stereodemo ``oak-d`` folder, sorted by name."""
-    pairs = []
-    for left_path in sorted(folder.glob("*_left.png")):
-        right_path = left_path.with_name(left_path.name.replace("_left.png", "_right.png"))
-        if right_path.is_file():
-            left = cv2.imread(str(left_path), cv2.IMREAD_GRAYSCALE)
-            right = cv2.imread(str(right_path), cv2.IMREAD_GRAYSCALE)
-            pairs.append((left_path.name[: -len("_left.png")], left, right))
-    if not pairs:
-        raise FileNotFoundError(f"--oakd: no *_left.png / *_right.png pairs in {folder}")
-    return pairs
-
-
-def photometric_error(left: np.ndarray, right: np.ndarray, disp: np.ndarray) -> float:
-    """Mean |left - right(x - d)| in grey levels, local means removed, where x - d is in the image."""
-    H, W = left.shape
-    def detrend(image: np.ndarray) -> np.ndarray:
-        image = image.astype(np.float32)
-        return image - cv2.blur(image, (2 * _MEAN_BOX + 1, 2 * _MEAN_BOX + 1))
-    map_x = (np.arange(W, dtype=np.float32)[None, :] - disp).astype(np.float32)
-    map_y = np.broadcast_to(np.arange(H, dtype=np.float32)[:, None], (H, W)).astype(np.float32)
-    rebuilt = cv2.remap(detrend(right), map_x, map_y, cv2.INTER_LINEAR)
-    inside = (map_x >= 0) & (map_x <= W - 1) & np.isfinite(disp)
-    return float(np.abs(detrend(left) - rebuilt)[inside].mean())
+from .validation import load_pairs, oakd_pairs, oakd_sgbm, photometric_error, score, sgbm_reference
 
 
 def _label(path: str) -> str:
     match = re.search(r"step_0*(\d+)", Path(path).name)
-    return f"{Path(path).parent.name}@{match.group(1)}" if match else str(path)
+    prefix = "ema " if Path(path).name.startswith("ema_") else ""
+    return f"{Path(path).parent.name}@{prefix}{match.group(1)}" if match else str(path)
+
+
+def references(oakd: list) -> dict:
+    """SGBM's scores on every pair: the denominators of the validation score."""
+    pairs = load_pairs()
+    sgbm = {p.name: score(sgbm_reference(p), p) for p in pairs}
+    out = {"pairs": pairs, "sgbm": sgbm}
+    if oakd:
+        disps = oakd_sgbm(oakd)
+        out["oakd_disps"] = disps
+        out["sgbm_oakd"] = float(np.mean([photometric_error(l, r, d) for (_, l, r), d in zip(oakd, disps)]))
+    return out
+
+
+def score_weights(weights, refs: dict, oakd: list, *, max_disp: int = 192, threads=None, bf16: bool = False) -> dict:
+    """One row: per-pair EPE / bad-3 (fp32, and bf16 with ``bf16``), the OAK-D proxy, the score."""
+    row: dict = {}
+    ratios = []
+    for precision in ("fp32", "bf16") if bf16 else ("fp32",):
+        matcher = StereoMatcher(weights, max_disp=max_disp, precision=precision, threads=threads)
+        suffix = "" if precision == "fp32" else "_bf16"
+        for pair in refs["pairs"]:
+            m = score(matcher.compute(pair.left, pair.right), pair)
+            row[f"{pair.name}_epe{suffix}"], row[f"{pair.name}_bad3{suffix}"] = m["epe"], m["bad3"]
+            if precision == "fp32":
+                ratios.append(m["epe"] / refs["sgbm"][pair.name]["epe"])
+        if precision == "fp32" and oakd:
+            disps = [matcher.compute(l, r) for _, l, r in oakd]
+            row["oakd"] = float(np.mean([photometric_error(l, r, d) for (_, l, r), d in zip(oakd, disps)]))
+            row["_oakd_disps"] = disps
+            ratios.append(row["oakd"] / refs["sgbm_oakd"])
+    row["score"] = float(np.mean(ratios))
+    return row
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("weights", nargs="+", help="checkpoints or weight files (ours or published)")
     parser.add_argument("--oakd", type=Path, default=None, help="a stereodemo oak-d folder")
-    parser.add_argument("--bf16", action="store_true", help="also score Motorcycle in bf16")
+    parser.add_argument("--bf16", action="store_true", help="also score the pairs in bf16")
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", default=None)
-    parser.add_argument("--montage", default=None, help="write the OAK-D montage PNG here (needs --oakd)")
+    parser.add_argument("--montage", default=None, help="write the OAK-D montage here")
     args = parser.parse_args(argv)
 
-    left, right, gt = load_demo_pair()
-    valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
-    pairs = oakd_pairs(args.oakd) if args.oakd else []
-    sgbm_oakd = [sgbm_disparity(np.dstack([l] * 3), np.dstack([r] * 3), OAKD_SGBM_RANGE, lr_check=None) for _, l, r in pairs]
+    oakd = oakd_pairs(args.oakd)
+    refs = references(oakd)
+    sgbm_row = {"weights": "StereoSGBM", "score": 1.0, **({"oakd": refs["sgbm_oakd"]} if oakd else {})}
+    for name, m in refs["sgbm"].items():
+        sgbm_row[f"{name}_epe"], sgbm_row[f"{name}_bad3"] = m["epe"], m["bad3"]
     rows, columns = [], []
     for weights in args.weights:
         row = {"weights": _label(weights), "path": str(weights)}
-        for precision in ("fp32", "bf16") if args.bf16 else ("fp32",):
-            matcher = StereoMatcher(weights, max_disp=args.max_disp, precision=precision, threads=args.threads)
-            m = disparity_metrics(matcher.compute(left, right), np.nan_to_num(gt), valid=valid)
-            suffix = "" if precision == "fp32" else "_bf16"
-            row.update({f"epe{suffix}": m["epe"], f"bad3{suffix}": m["bad3"], f"d1{suffix}": m["d1"]})
-        if pairs:
-            matcher = StereoMatcher(weights, max_disp=args.max_disp, threads=args.threads)
-            disps = [matcher.compute(l, r) for _, l, r in pairs]
-            row["oakd_photometric"] = float(np.mean([photometric_error(l, r, d) for (_, l, r), d in zip(pairs, disps)]))
-            columns.append(disps)
+        row.update(score_weights(weights, refs, oakd, max_disp=args.max_disp, threads=args.threads, bf16=args.bf16))
+        if "_oakd_disps" in row:
+            columns.append(row.pop("_oakd_disps"))
         rows.append(row)
-    if pairs:
-        sgbm_error = float(np.mean([photometric_error(l, r, np.where(np.isfinite(d), d, 0)) for (_, l, r), d in zip(pairs, sgbm_oakd)]))
-        print(f"OAK-D photometric error of StereoSGBM (range {OAKD_SGBM_RANGE}, holes as 0): {sgbm_error:.2f}")
-    print_table(rows, [("weights", "weights", ""), ("epe", "Motorcycle EPE px", ".2f"), ("bad3", "bad-3 %", ".1f"),
-                       ("d1", "D1 %", ".1f")] + ([("epe_bf16", "bf16 EPE", ".2f")] if args.bf16 else [])
-                + ([("oakd_photometric", "OAK-D photometric", ".2f")] if pairs else []))
-    write_json(args.json, {"machine": machine_info(), "rows": rows})
-    if args.montage and pairs:
+        print(f"  {row['weights']}: score {row['score']:.3f}", flush=True)
+    table = [("weights", "weights", ""), ("score", "score (vs SGBM)", ".3f")]
+    for pair in refs["pairs"]:
+        table += [(f"{pair.name}_epe", f"{pair.name} EPE", ".2f"), (f"{pair.name}_bad3", "bad-3 %", ".1f")]
+        if args.bf16:
+            table += [(f"{pair.name}_epe_bf16", "bf16 EPE", ".2f")]
+    if oakd:
+        table += [("oakd", "OAK-D photometric", ".2f")]
+    print_table([sgbm_row, *rows], table)
+    write_json(args.json, {"machine": machine_info(), "sgbm": sgbm_row, "rows": rows})
+    if args.montage and oakd:
         scale = 40.0  # px: the OAK-D range, so every panel shares one colour map
         tiles = []
-        for i, (name, l, _) in enumerate(pairs):
-            panels = [cv2.cvtColor(l, cv2.COLOR_GRAY2BGR)]
+        for i, (name, left, _) in enumerate(oakd):
+            panels = [cv2.cvtColor(left, cv2.COLOR_GRAY2BGR)]
             panels += [colorize_disparity(disps[i], vmax=scale)[..., ::-1] for disps in columns]
-            panels.append(colorize_disparity(sgbm_oakd[i], vmax=scale)[..., ::-1])
+            panels.append(colorize_disparity(refs["oakd_disps"][i], vmax=scale)[..., ::-1])
             tiles.append(cv2.resize(np.hstack(panels), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
         cv2.imwrite(args.montage, np.vstack(tiles))
-        print(f"montage: {args.montage} (rows: {', '.join(n for n, _, _ in pairs)}; columns: left, "
+        print(f"montage: {args.montage} (rows: {', '.join(n for n, _, _ in oakd)}; columns: left, "
               f"{', '.join(r['weights'] for r in rows)}, SGBM)")
 
 
