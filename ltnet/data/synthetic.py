@@ -307,6 +307,13 @@ def _texture(
         kind = int(rng.choice(len(_PROCEDURAL), p=_BACKGROUND_P if background else _PROCEDURAL_P))
         texture = _PROCEDURAL[kind](rng, size)
         flat = _PROCEDURAL[kind] is _texture_flat
+    return _finish_texture(rng, texture, flat)
+
+
+def _finish_texture(rng: np.random.Generator, texture: np.ndarray, flat: bool) -> np.ndarray:
+    """Contrast, pixel-scale grain (not on a ``flat`` texture) and the band-limiting blur of a
+    (T, T, 3) texture, as every texture of the generator gets them."""
+    size = texture.shape[0]
     # Contrast change around the mean: some surfaces are faint, some strong.
     mean = texture.reshape(-1, 3).mean(0)
     texture = mean + np.float32(rng.uniform(0.6, 1.4)) * (texture - mean)
