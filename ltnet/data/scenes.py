@@ -1512,7 +1512,8 @@ class _Builder:
             z = 1 / q
             x = rng.uniform(-0.1 * self.W, 1.05 * self.W + q * self.d_top)
             point = self.ground_point(down, h, x, z)
-            size = h * np.exp(rng.uniform(np.log(0.15), np.log(3.0)))
+            # At most most of the image tall: a near object must not hide the whole scene.
+            size = min(h * np.exp(rng.uniform(np.log(0.15), np.log(3.0))), rng.uniform(0.3, 0.9) * H * z / self.f)
             kind = self.object_kind()
             if kind in ("sphere", "cylinder") and "sphere" in cfg.objects and "cylinder" in cfg.objects and rng.random() < 0.3:
                 self.tree(point, up, size * 2, forward)
@@ -1659,7 +1660,7 @@ class _Builder:
                 continue
             q = self.inverse_depth(q_lo)
             point = floor_point(rng.uniform(-0.1, 1.1) * self.W, 1 / q)
-            size = hc * np.exp(rng.uniform(np.log(0.1), np.log(1.2)))
+            size = min(hc * np.exp(rng.uniform(np.log(0.1), np.log(1.2))), rng.uniform(0.3, 0.9) * self.H / q / self.f)
             kind = self.object_kind()
             self.shapes.append(self.push_back(
                 self.standing(kind, point, up, size, size * rng.uniform(0.3, 1.5), along), along))

@@ -201,7 +201,8 @@ class SyntheticConfig:
             fail("materials", f"one of {MATERIALS}")
         for name in ("disp_top", "ground_disp"):
             ordered(name)
-            if not 0 < getattr(self, name)[0] and getattr(self, name)[1] <= 1:
+            low, high = getattr(self, name)
+            if not (0 < low and high <= 1):
                 fail(name, "(low, high) with 0 < low <= high <= 1")
         if not self.disp_power > 0:
             fail("disp_power", "> 0")
