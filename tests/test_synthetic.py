@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from ltnet.data import scenes
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo, SyntheticStereoDataset
 from ltnet.data.transforms import train_transform
 from ltnet.ops import forward_warp
@@ -186,8 +187,8 @@ class TestDataset:
 
 
 # ----------------------------------------------------------------------------- generator v2
-
-from ltnet.data import scenes  # noqa: E402
+# scene="v2" (ltnet.data.scenes): each element is rendered and both views are checked against
+# each other with the ground truth, as above.
 
 V2_SEEDS = (0, 1, 2)
 
@@ -229,7 +230,7 @@ class TestV2Geometry:
                 # As for v1, only texture interpolation differs: textures carry pixel-scale
                 # detail, shown at up to 1.6 texels per pixel along the rows, and bilinear
                 # sampling of it in this test is inexact. Measured on these seeds, both views:
-                # mean 1.0e-3..7.0e-3, 90th percentile <= 0.017, 99th <= 0.048, max <= 0.63
+                # mean 8e-4..7.0e-3, 90th percentile <= 0.017, 99th <= 0.047, max <= 0.63
                 # (texture edges within a surface: box creases, shadow and paint edges).
                 assert error.mean() < 0.012 and np.percentile(error, 99) < 0.08, (view, error.mean())
                 assert np.percentile(error, 90) < 0.03
@@ -422,7 +423,7 @@ class TestV2Elements:
             shade_right = _sample_at((np.abs(lit["right_clean"] - dark["right_clean"]).max(-1) > 1e-6).astype(np.float32), columns)
             inner = changed & lit["nocc"] & (cv2.erode(changed.astype(np.uint8), np.ones((3, 5), np.uint8)) > 0)
             # Light through a cut-out's holes can make 1-pixel spots that one view samples and
-            # the other misses (measured: none of 13,700 pixels here; 2 in 8,400 elsewhere).
+            # the other misses (measured: none of 2,530 pixels here; 2 in 8,400 elsewhere).
             assert (shade_right[inner] > 0.99).mean() > 0.995
 
     def test_highlights_and_reflections_differ_between_views_only_in_the_final_images(self):
@@ -485,7 +486,7 @@ class TestV2Elements:
 
     def test_textures_have_detail_to_match(self):
         # The 1 px-shift measure of test_the_background_has_detail_to_match, over the pixels
-        # off the sky (the sky is legitimately textureless). Measured median 0.017, min 0.0097.
+        # off the sky (the sky is legitimately textureless). Measured median 0.016, min 0.0094.
         generator = _v2()
         detail = []
         for seed in range(8):
@@ -505,6 +506,11 @@ class TestV2Elements:
             generator.generate(seed)
             times.append(time.process_time() - start)
         assert np.median(times) < 0.2, times
+
+
+    def test_runs_without_natural_textures(self):
+        pair = SyntheticStereo(SyntheticConfig(scene="v2", height=64, width=96, max_disp=32), textures=()).generate(5)
+        assert pair["left"].std() > 0.01
 
 
 class TestV2Reproducibility:

@@ -280,6 +280,20 @@ class Material:
         self.fold = True
         self.saturation = 1.0
 
+    def _colour_matrix(self) -> np.ndarray:
+        """Channel order, saturation, contrast about the mean and tint as one 3 x 4 transform
+        (built on first use: the builder may still change tint or saturation before)."""
+        if getattr(self, "_matrix", None) is None:
+            select = np.zeros((3, 3), np.float32)
+            select[np.arange(3), list(self.perm)] = 1
+            grey = np.tile(np.array([0.299, 0.587, 0.114], np.float32), (3, 1))
+            mix = self.saturation * select + (1 - self.saturation) * grey
+            M = np.zeros((3, 4), np.float32)
+            M[:, :3] = (self.contrast * self.tint)[:, None] * mix
+            M[:, 3] = (1 - self.contrast) * (mix @ self.texture.mean) * self.tint
+            self._matrix = M
+        return self._matrix
+
     def fit(self, extent: float, rng: np.random.Generator) -> None:
         """Place the texture so that surface coordinates within +-extent stay inside it (then
         sampling need not fold them); no change if they would not fit."""
@@ -298,15 +312,7 @@ class Material:
         tv = d * (self.sin * u + self.cos * v) + self.offset[1]
         lod = np.log2(np.maximum(d * footprint, 1e-6) / _LOD_TEXELS)
         rgb = self.texture.sample(tu, tv, lod, self.fold)
-        # Channel order, saturation, contrast about the mean and tint: one 3 x 4 colour transform.
-        select = np.zeros((3, 3), np.float32)
-        select[np.arange(3), list(self.perm)] = 1
-        grey = np.tile(np.array([0.299, 0.587, 0.114], np.float32), (3, 1))
-        mix = self.saturation * select + (1 - self.saturation) * grey
-        M = np.zeros((3, 4), np.float32)
-        M[:, :3] = (self.contrast * self.tint)[:, None] * mix
-        M[:, 3] = (1 - self.contrast) * (mix @ self.texture.mean) * self.tint
-        rgb = cv2.transform(rgb.reshape(-1, 1, 3), M).reshape(-1, 3)
+        rgb = cv2.transform(rgb.reshape(-1, 1, 3), self._colour_matrix()).reshape(-1, 3)
         if self.grain > 0:
             rgb += np.float32(self.grain) * _grain().sample(tu, tv, lod, self.fold)
         if self.macro is not None:
@@ -806,7 +812,8 @@ class Sky:
             d = self.cloud_density
             lod = np.log2(np.maximum(d / (self.focal * el**2), 1e-6) / _LOD_TEXELS)
             n = _cloud_noise().sample(d * px + self.cloud_offset[0], d * py + self.cloud_offset[1], lod)[:, 0]
-            cover = np.clip((n - (1 - self.clouds)) * 4, 0, 1) * np.clip(el * 8, 0, 1)
+            # Thresholded noise, thinning out towards the horizon where the layer is far.
+            cover = np.clip((n - (1 - self.clouds)) * 5, 0, 1) * np.clip(el * 6, 0, 1)
             rgb[lifted] += cover[:, None] * (self.cloud_rgb - rgb[lifted])
         return rgb
 
@@ -1527,7 +1534,8 @@ class _Builder:
         if rng.random() < 0.15:  # overcast or dusk
             zenith = horizon_rgb * rng.uniform(0.6, 1.0, 3)
         sky = Sky(up, right, forward, horizon_rgb, zenith, rng.uniform(0.3, 0.7) if style == 2 else 0.0,
-                  rng.uniform(0.85, 1.0, 3), rng.uniform(0.5, 3.0), self.f, tuple(rng.uniform(0, 1000, 2)))
+                  np.full(3, rng.uniform(0.8, 1.0)) * rng.uniform(0.95, 1.0, 3), rng.uniform(4.0, 16.0), self.f,
+                  tuple(rng.uniform(0, 1000, 2)))
         light = self.light(up, right, forward, (15, 75))
         ripple = (rng.uniform(1, 6) / h, rng.uniform(4, 16) / h, rng.uniform(0, 2 * np.pi),
                   rng.uniform(0.0, 0.006), rng.uniform(0.003, 0.02))

@@ -1,6 +1,11 @@
 """Synthetic rectified stereo pairs with exact dense disparity for both views (FlyingThings spirit).
 
-A scene is a stack of planar layers in front of the left camera: a slanted textured background
+Two generators share this module's config, outputs and dataset: ``SyntheticConfig(scene="layers")``
+(the default, v1, described here) and ``scene="v2"``, ray-cast 3-D scenes (outdoor ground and sky,
+rooms, floating objects; curved surfaces, shading, reflections, camera effects), rendered by
+:mod:`ltnet.data.scenes`; see ``docs/synthetic_v2.md``.
+
+A v1 scene is a stack of planar layers in front of the left camera: a slanted textured background
 plane and many textured foreground shapes (polygons, ellipses, rings, thin bars and branches),
 each with its own planar disparity field ``d(x, y) = a + b x + c y`` in left-view pixels. A surface
 point at left column x appears in the right view at ``x' = x - d(x, y)``; for a plane that map is
@@ -21,7 +26,8 @@ Outputs of :meth:`SyntheticStereo.generate` (numpy, H x W the configured size):
 - ``disp``, ``disp_right``: (H, W) float32, pixels, 0 <= d < max_disp, dense (every pixel).
 - ``nocc``, ``nocc_right``: (H, W) bool, the pixel's surface is visible in the other view, with
   both pixels around its match on that same surface (so bilinear sampling there is exact).
-- ``layer``, ``layer_right``: (H, W) int16 id of the visible layer (0 = background).
+- ``layer``, ``layer_right``: (H, W) int16 id of the visible layer (0 = background; v2: the
+  visible primitive, 0 = the sky outdoors, then the ground / room / backdrop, then objects).
 """
 
 from __future__ import annotations
