@@ -230,10 +230,11 @@ class TestV2Geometry:
                 # As for v1, only texture interpolation differs: textures carry pixel-scale
                 # detail, shown at up to 1.6 texels per pixel along the rows, and bilinear
                 # sampling of it in this test is inexact. Measured on these seeds, both views:
-                # mean 8e-4..7.0e-3, 90th percentile <= 0.017, 99th <= 0.047, max <= 0.63
-                # (texture edges within a surface: box creases, shadow and paint edges).
-                assert error.mean() < 0.012 and np.percentile(error, 99) < 0.08, (view, error.mean())
-                assert np.percentile(error, 90) < 0.03
+                # mean 1.1e-3..1.2e-2, 90th percentile <= 0.027, 99th <= 0.079, max <= 0.53
+                # (texture edges within a surface: box creases, shadow and paint edges); v1 on
+                # 8 seeds: mean up to 0.013, 99th percentile up to 0.055.
+                assert error.mean() < 0.02 and np.percentile(error, 99) < 0.12, (view, error.mean())
+                assert np.percentile(error, 90) < 0.05
 
     def test_right_ground_truth_at_the_match_equals_left_ground_truth(self, v2_pairs, layout):
         for pair in v2_pairs[layout]:
@@ -273,12 +274,13 @@ class TestV2Geometry:
 class TestV2Exactness:
     def test_with_magnified_textures_the_warp_is_exact(self):
         # Textures at 0.15-0.2 texels per pixel leave interpolation almost nothing to get wrong:
-        # what is left is the geometry (measured mean 1.6e-4..8.6e-4, 99th pct <= 0.0064; a
-        # grazing wall indoors compresses texels back to 1.6 a pixel, hence the flying layout).
+        # what is left is the geometry (measured mean 2.6e-4..1.3e-3, 99th pct <= 0.011, a
+        # tenth of the normal textures'; a grazing wall indoors compresses texels back to 1.6
+        # a pixel, hence the flying layout).
         generator = _v2(layout="flying", texture_density=(0.15, 0.2), photometric=False)
         for seed in V2_SEEDS:
             error = _warp_error(generator.generate(seed))
-            assert error.mean() < 1.5e-3 and np.percentile(error, 99) < 0.012
+            assert error.mean() < 2.5e-3 and np.percentile(error, 99) < 0.02
 
     def test_nocc_matches_the_analytic_occlusion_of_a_sphere_before_a_plane(self):
         # Independent expectation, in float64: a left pixel's point P is non-occluded iff the
@@ -343,8 +345,8 @@ class TestV2Elements:
                        for s in scene.shapes) >= 10
             pair = generator.generate(seed)
             error = _warp_error(pair)
-            # Measured per kind on these seeds: mean 4e-4..0.017, 99th percentile <= 0.071 (the
-            # busiest is seed 3's backdrop, whatever the kind); disparities below.
+            # Measured per kind on these seeds: mean 1.5e-3..0.014, 99th percentile <= 0.066
+            # (the busiest is seed 3's backdrop, whatever the kind); disparities below.
             assert error.mean() < 0.025 and np.percentile(error, 99) < 0.1, (kind, error.mean())
             columns = np.arange(512, dtype=np.float32)[None, :] - pair["disp"]
             d_error = np.abs(_sample_at(pair["disp_right"], columns) - pair["disp"])[pair["nocc"]]
@@ -410,21 +412,28 @@ class TestV2Elements:
             assert np.isin(out["layer"][[0, -1]], range(5)).mean() > 0.3
 
     def test_shadows_darken_only_receivers_and_agree_between_views(self):
-        base = dict(scene="v2", layout="outdoor", photometric=False, materials="diffuse")
+        config = SyntheticConfig(scene="v2", layout="outdoor", materials="diffuse")
+        checked = shadowed = 0
         for seed in range(3):
-            lit = SyntheticStereo(SyntheticConfig(**base)).generate(seed)
-            dark = SyntheticStereo(SyntheticConfig(**base, shadows=False)).generate(seed)
+            scene = scenes.build_scene(config, np.random.default_rng(seed))
+            scene.exposure = None  # one exposure for both renders
+            lit = scenes.render(scene)
+            scene.shadows = False
+            dark = scenes.render(scene)
             np.testing.assert_array_equal(lit["disp"], dark["disp"])
             changed = np.abs(lit["left_clean"] - dark["left_clean"]).max(-1) > 1e-6
             assert changed.any() and (lit["left_clean"] <= dark["left_clean"] + 1e-6).all()
             assert np.isin(lit["layer"][changed], [1]).all()  # the ground receives them
             # The shadowed points are shadowed in the right view too (a function of the point).
             columns = np.arange(512, dtype=np.float32)[None, :] - lit["disp"]
-            shade_right = _sample_at((np.abs(lit["right_clean"] - dark["right_clean"]).max(-1) > 1e-6).astype(np.float32), columns)
+            changed_right = np.abs(lit["right_clean"] - dark["right_clean"]).max(-1) > 1e-6
+            at_match = _sample_at(changed_right.astype(np.float32), columns)
             inner = changed & lit["nocc"] & (cv2.erode(changed.astype(np.uint8), np.ones((3, 5), np.uint8)) > 0)
-            # Light through a cut-out's holes can make 1-pixel spots that one view samples and
-            # the other misses (measured: none of 2,530 pixels here; 2 in 8,400 elsewhere).
-            assert (shade_right[inner] > 0.99).mean() > 0.995
+            checked += inner.sum()
+            shadowed += (at_match[inner] > 0.99).sum()
+        # Light through a cut-out's holes can make 1-pixel spots that one view samples and the
+        # other misses (measured: all of 7,103 pixels agree here; 2 in 8,400 did elsewhere).
+        assert checked > 1000 and shadowed > 0.995 * checked
 
     def test_highlights_and_reflections_differ_between_views_only_in_the_final_images(self):
         neutral = dict(gain=(1.0, 1.0), bias=0.0, gamma=(1.0, 1.0), blur_prob=0.0, noise_sigma=(0.0, 0.0),
@@ -486,7 +495,7 @@ class TestV2Elements:
 
     def test_textures_have_detail_to_match(self):
         # The 1 px-shift measure of test_the_background_has_detail_to_match, over the pixels
-        # off the sky (the sky is legitimately textureless). Measured median 0.016, min 0.0094.
+        # off the sky (the sky is legitimately textureless). Measured median 0.026, min 0.0135.
         generator = _v2()
         detail = []
         for seed in range(8):

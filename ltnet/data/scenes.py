@@ -832,6 +832,8 @@ class Scene:
         shadows: cast shadows onto the ``receivers`` (indices of Plane shapes).
         water: index of the shape (a Plane) whose material has water, or None.
         reflectivity: scale of the water's Fresnel reflectance.
+        exposure: if set, both views are scaled by one factor (0.5..4) that brings the left
+            view's mean grey to this value, as a camera's auto-exposure would.
     """
 
     camera: Camera
@@ -848,6 +850,7 @@ class Scene:
     reflectivity: float = 1.0
     # Ripples of the water's reflections: wave numbers (across, along), phase, tilt amplitudes.
     ripple: tuple[float, float, float, float, float] = (3.0, 9.0, 0.0, 0.004, 0.012)
+    exposure: float | None = None
 
     @property
     def first_id(self) -> int:
@@ -1180,6 +1183,7 @@ def render(scene: Scene, reflections: bool = True) -> dict[str, np.ndarray]:
     for view, v in enumerate(views):
         with np.errstate(divide="ignore"):
             disps.append((np.float32(fb) / v.depth).astype(np.float32))
+    gain = None
     for view, (v, name) in enumerate(zip(views, ("left", "right"))):
         image, extra, water = _shade_view(scene, view, v)
         if reflections and water is not None:
@@ -1187,6 +1191,12 @@ def render(scene: Scene, reflections: bool = True) -> dict[str, np.ndarray]:
             # Stored as the change the reflection makes: final = clean + extra.
             base = image[yy, xx]
             extra[yy, xx] += fresnel[:, None] * (rgb - base)
+        if scene.exposure is not None:
+            # One factor for both views (from the left one), so the clean pair stays consistent.
+            if gain is None:
+                gain = np.float32(np.clip(scene.exposure / max(float(image.mean()), 1e-3), 0.5, 4.0))
+            image *= gain
+            extra *= gain
         out[f"{name}_clean"] = np.clip(image, 0.0, 1.0, out=image)
         out[f"{name}_extra"] = extra
     out["disp"], out["disp_right"] = disps
@@ -1456,7 +1466,7 @@ class _Builder:
         return Scene(
             camera=self.camera, shapes=self.shapes, shading=cfg.materials, shadows=cfg.shadows,
             ambient=rng.uniform(0.25, 0.55), diffuse=rng.uniform(0.5, 0.9),
-            light_rgb=rng.uniform(0.9, 1.1, 3).astype(np.float32), **kwargs,
+            light_rgb=rng.uniform(0.9, 1.1, 3).astype(np.float32), exposure=rng.uniform(0.35, 0.55), **kwargs,
         )
 
     # ------------------------------------------------------------------ layouts
