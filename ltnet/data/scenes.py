@@ -523,6 +523,7 @@ class Plane(Shape):
 
     @property
     def offset(self) -> float:
+        """c of the plane normal . P = c."""
         return float(self.axes[2] @ self.origin)
 
     def _plane_t(self, O: Vec, D: Vec) -> tuple[np.ndarray, Vec, Vec]:
@@ -532,7 +533,11 @@ class Plane(Shape):
         return np.asarray(t, np.float32), Ol, Dl
 
     def intersect(self, O, D):
-        t, _, _ = self._plane_t(O, D)
+        # Only the normal's components matter: t = (c - n . O) / (n . D).
+        n = self._R[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.asarray((self.offset - (n[0] * O[0] + n[1] * O[1] + n[2] * O[2]))
+                           / (n[0] * D[0] + n[1] * D[1] + n[2] * D[2]), np.float32)
         return _hit(np.isfinite(t), t)
 
     def surface(self, p):
