@@ -230,7 +230,7 @@ class TestV2Geometry:
                 # As for v1, only texture interpolation differs: textures carry pixel-scale
                 # detail, shown at up to 1.6 texels per pixel along the rows, and bilinear
                 # sampling of it in this test is inexact. Measured on these seeds, both views:
-                # mean 1.1e-3..1.2e-2, 90th percentile <= 0.027, 99th <= 0.079, max <= 0.53
+                # mean 1.4e-3..1.1e-2, 90th percentile <= 0.026, 99th <= 0.071, max <= 0.70
                 # (texture edges within a surface: box creases, shadow and paint edges); v1 on
                 # 8 seeds: mean up to 0.013, 99th percentile up to 0.055.
                 assert error.mean() < 0.02 and np.percentile(error, 99) < 0.12, (view, error.mean())
@@ -251,7 +251,7 @@ class TestV2Geometry:
             warped, landed = warped[0, 0].numpy(), landed[0, 0].numpy() > 0
             visible = pair["nocc_right"]
             # Surfaces wider in the right view than in the left leave forward-warp holes
-            # (measured 97.5..99.2 % landed; v1's planes: > 98 %).
+            # (measured 96.6..99.2 % landed; v1's planes: > 98 %).
             assert landed[visible].mean() > 0.95
             error = np.abs(warped - pair["disp_right"])[visible & landed]
             assert (error < 0.5).mean() > 0.98 and np.median(error) < 0.05
@@ -345,7 +345,7 @@ class TestV2Elements:
                        for s in scene.shapes) >= 10
             pair = generator.generate(seed)
             error = _warp_error(pair)
-            # Measured per kind on these seeds: mean 1.5e-3..0.014, 99th percentile <= 0.066
+            # Measured per kind on these seeds: mean 1.3e-3..0.013, 99th percentile <= 0.064
             # (the busiest is seed 3's backdrop, whatever the kind); disparities below.
             assert error.mean() < 0.025 and np.percentile(error, 99) < 0.1, (kind, error.mean())
             columns = np.arange(512, dtype=np.float32)[None, :] - pair["disp"]
@@ -383,7 +383,7 @@ class TestV2Elements:
     def test_disparity_histogram_spans_the_configured_range(self):
         generator = _v2(height=128, width=256, max_disp=64)
         d = np.concatenate([generator.generate(seed)["disp"].ravel() for seed in range(24)]) / 64
-        # Measured: 1.9 % above 0.7 max_disp, 57 % below 0.2, 15 % below 0.05, max 0.97.
+        # Measured: 1.4 % above 0.7 max_disp, 59 % below 0.2, 16 % below 0.05, max 0.93.
         assert (d > 0.7).mean() > 0.005 and (d < 0.2).mean() > 0.3 and (d < 0.05).mean() > 0.05
         assert d.max() > 0.9 and d.max() < 1
 
@@ -432,7 +432,7 @@ class TestV2Elements:
             checked += inner.sum()
             shadowed += (at_match[inner] > 0.99).sum()
         # Light through a cut-out's holes can make 1-pixel spots that one view samples and the
-        # other misses (measured: all of 7,103 pixels agree here; 2 in 8,400 did elsewhere).
+        # other misses (measured: all of 11,272 pixels agree here; 2 in 8,400 did elsewhere).
         assert checked > 1000 and shadowed > 0.995 * checked
 
     def test_highlights_and_reflections_differ_between_views_only_in_the_final_images(self):
@@ -495,7 +495,7 @@ class TestV2Elements:
 
     def test_textures_have_detail_to_match(self):
         # The 1 px-shift measure of test_the_background_has_detail_to_match, over the pixels
-        # off the sky (the sky is legitimately textureless). Measured median 0.026, min 0.0135.
+        # off the sky (the sky is legitimately textureless). Measured median 0.025, min 0.012.
         generator = _v2()
         detail = []
         for seed in range(8):

@@ -259,8 +259,6 @@ class Material:
         macro: optional (texture, density, amount): low-frequency brightness variation.
     """
 
-    water = False
-
     def __init__(self, texture: Texture, density: float, angle: float = 0.0,
                  offset: tuple[float, float] = (0.0, 0.0), tint: Any = (1.0, 1.0, 1.0),
                  contrast: float = 1.0, perm: Any = (0, 1, 2), grain: float = 0.0,
@@ -359,8 +357,6 @@ class RoadMaterial(Material):
 
 class RiverMaterial(Material):
     """Water where |u - centre(v)| < half width (the river meanders along v), banks beyond."""
-
-    water = True
 
     def __init__(self, water: Material, bank: Material, centre: float, half_width: float,
                  meander: tuple[float, float, float]) -> None:
@@ -616,7 +612,8 @@ class Sphere(Shape):
     def surface(self, p):
         r = self.radius
         n = (p[0] / r, p[1] / r, p[2] / r)
-        w = [c**4 for c in n]
+        # A high power keeps the blend zones (2-3 texture samples) narrow.
+        w = [(c * c) ** 4 for c in n]
         total = w[0] + w[1] + w[2]
         return n, [(w[0] / total, p[1], p[2]), (w[1] / total, p[0], p[2]), (w[2] / total, p[0], p[1])]
 
@@ -870,18 +867,17 @@ class _View:
     depth: np.ndarray            # (H, W) float32, ray parameter = Z; inf for the sky
     layer: np.ndarray            # (H, W) int16
     boxes: list                  # per shape: (rows, cols) slices or None
-    image: np.ndarray | None = None
-    extra: np.ndarray | None = None     # (H, W, 3) view-dependent light (highlights)
-    lit: np.ndarray | None = None
 
 
 def _cast(scene: Scene, view: int, dirs: tuple[np.ndarray, np.ndarray] | None = None,
-          shapes: Sequence[Shape] | None = None, depth: np.ndarray | None = None,
-          t_min: np.ndarray | None = None) -> _View:
-    """Nearest hits of the rays of one view: (depth, layer id, each shape's screen box)."""
+          depth: np.ndarray | None = None, t_min: np.ndarray | None = None) -> _View:
+    """Nearest hits of the rays of one view: (depth, layer id, each shape's screen box).
+
+    dirs: (H, W) ray slopes x and y instead of the camera's pixel grid; depth: initial depth
+    (0 where no ray is cast); t_min: per-pixel hits to ignore up to this ray parameter."""
     cam = scene.camera
     O = cam.origin(view)
-    shapes = scene.shapes if shapes is None else shapes
+    shapes = scene.shapes
     if depth is None:
         depth = np.full((cam.height, cam.width), np.inf, np.float32)
     layer = np.full((cam.height, cam.width), 0 if scene.sky is not None else -1, np.int16)
@@ -912,40 +908,40 @@ def _pixels(v: _View, layer_id: int, box: tuple[slice, slice]) -> tuple[np.ndarr
     return yy + rows.start, xx + cols.start
 
 
-def _points(cam: Camera, view: int, v: _View, yy: np.ndarray, xx: np.ndarray,
-            dirs: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Vec, Vec]:
+def _points(cam: Camera, view: int, v: _View, yy: np.ndarray, xx: np.ndarray) -> Vec:
+    """Hit points (camera coordinates) of pixels (yy, xx) of a view."""
     t = v.depth[yy, xx]
-    if dirs is None:
-        dx, dy = cam.gx[xx], cam.gy[yy]
-    else:
-        dx, dy = dirs[0][yy, xx], dirs[1][yy, xx]
-    ox = cam.origin(view)[0]
-    return (ox + t * dx, t * dy, t), (dx, dy, np.ones_like(t))
+    return (cam.origin(view)[0] + t * cam.gx[xx], t * cam.gy[yy], t)
 
 
 def _dot(a: Vec, b: Any) -> np.ndarray:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _footprint(P: Vec, n: Vec, focal: float) -> np.ndarray:
-    """Length on the surface (normal n) at P of one pixel step along an image row of the left
-    camera: max(|dP/dx|, |dP/dy| / 2). Both views sample a surface along the same curves (the
-    epipolar planes, image rows), so only the filtering along rows decides whether the views
-    agree; the half weight of the column direction only tempers vertical aliasing. Measured
-    from the left camera for both views: the colour stays a function of the point.
+def _footprint(P: Vec, n: Vec, focal: float, baseline: float) -> np.ndarray:
+    """Length on the surface (normal n) at P of one pixel step along an image row, the larger
+    of the two cameras': max over views of max(|dP/dx|, |dP/dy| / 2).
 
-    For a ray D = P / Z, dP/dx = (Z / f) (e_x - D n_x / (n . D)).
+    Both views sample a surface along the same curves (the epipolar planes, image rows), so the
+    texture must be band-limited along rows for the sparser of the two samplings (a face seen
+    at a grazing angle by one camera only) for the views to agree; the half weight of the column
+    direction only tempers vertical aliasing. A function of the point, like the colour.
+
+    For a ray D = (P - O) / Z from camera centre O, dP/dx = (Z / f) (e_x - D n_x / (n . D)).
     """
     Z = P[2]
-    D = (P[0] / Z, P[1] / Z, np.float32(1))
-    nD = _dot(n, D)
-    nD = np.where(np.abs(nD) < 0.02, np.copysign(np.float32(0.02), nD), nD)
-    DD = D[0] * D[0] + D[1] * D[1] + 1
-    ax, ay = n[0] / nD, n[1] / nD
-    sx = np.maximum(1 - 2 * D[0] * ax + DD * ax * ax, 0)
-    sy = np.maximum(1 - 2 * D[1] * ay + DD * ay * ay, 0)
-    scale = np.sqrt(np.maximum(sx, 0.25 * sy))
-    return (Z / np.float32(focal) * np.minimum(scale, 32)).astype(np.float32)
+    scale = None
+    for ox in (0.0, baseline):
+        D = ((P[0] - ox) / Z, P[1] / Z, np.float32(1))
+        nD = _dot(n, D)
+        nD = np.where(np.abs(nD) < 0.02, np.copysign(np.float32(0.02), nD), nD)
+        DD = D[0] * D[0] + D[1] * D[1] + 1
+        ax, ay = n[0] / nD, n[1] / nD
+        sx = 1 - 2 * D[0] * ax + DD * ax * ax
+        sy = 1 - 2 * D[1] * ay + DD * ay * ay
+        view = np.maximum(sx, 0.25 * sy)
+        scale = view if scale is None else np.maximum(scale, view)
+    return (Z / np.float32(focal) * np.minimum(np.sqrt(np.maximum(scale, 0)), 32)).astype(np.float32)
 
 
 def _shade(scene: Scene, shape: Shape, P: Vec, O: tuple[float, float, float], lit: np.ndarray,
@@ -956,11 +952,11 @@ def _shade(scene: Scene, shape: Shape, P: Vec, O: tuple[float, float, float], li
     pl, _ = shape.to_local(P)
     nl, uv = shape.surface(pl)
     n = shape.to_world(nl)
-    facing = _dot(n, P)
     if shape.two_sided:
-        sign = np.where(facing > 0, np.float32(-1), np.float32(1))
+        # Turned towards the left camera, in both views: the shading stays a function of the point.
+        sign = np.where(_dot(n, P) > 0, np.float32(-1), np.float32(1))
         n = (n[0] * sign, n[1] * sign, n[2] * sign)
-    footprint = _footprint(P, n, cam.focal)
+    footprint = _footprint(P, n, cam.focal, cam.baseline)
     if isinstance(uv, list):  # weighted projections
         rgb = np.zeros((footprint.size, 3), np.float32)
         for w, u, v in uv:
@@ -1039,7 +1035,7 @@ def _shadows(scene: Scene, view: int, v: _View) -> np.ndarray:
             yy, xx = _pixels(v, rid, box)
             if not yy.size:
                 continue
-            P, _ = _points(cam, view, v, yy, xx)
+            P = _points(cam, view, v, yy, xx)
             blocked = np.isfinite(caster.intersect(P, Ld))
             lit[yy[blocked], xx[blocked]] = 0
     return lit
@@ -1064,7 +1060,7 @@ def _shade_view(scene: Scene, view: int, v: _View) -> tuple[np.ndarray, np.ndarr
         yy, xx = _pixels(v, k + scene.first_id, box)
         if not yy.size:
             continue
-        P, _ = _points(cam, view, v, yy, xx)
+        P = _points(cam, view, v, yy, xx)
         rgb, spec, n = _shade(scene, shape, P, O, lit[yy, xx], scene.light, True)
         image[yy, xx] = rgb
         if spec is not None:
@@ -1163,7 +1159,7 @@ def _non_occluded(scene: Scene, view: int, v: _View, other: _View, disp: np.ndar
         if not yy.size:
             continue
         yy, xx = yy + rows.start, xx + cols.start
-        P, _ = _points(cam, view, v, yy, xx)
+        P = _points(cam, view, v, yy, xx)
         D = ((P[0] - O[0]) / P[2], P[1] / P[2], np.ones_like(P[2]))
         t = shape.intersect(O, D)
         nocc[yy, xx] = t >= P[2] * np.float32(1 - _VISIBLE_RTOL)
@@ -1172,6 +1168,10 @@ def _non_occluded(scene: Scene, view: int, v: _View, other: _View, disp: np.ndar
 
 def render(scene: Scene, reflections: bool = True) -> dict[str, np.ndarray]:
     """Render both views of ``scene``.
+
+    Args:
+        scene: what to render.
+        reflections: ray-cast the water's reflections (shading "all" and a scene.water only).
 
     Returns:
         dict with ``left_clean``, ``right_clean`` ((H, W, 3) float32, the view-independent
@@ -1302,7 +1302,8 @@ class _Builder:
         if natural is None:
             natural = rng.random() < cfg.natural_prob
         perm = (0, 1, 2)
-        if natural and self.natural:
+        photo = bool(natural and self.natural)
+        if photo:
             texture = self.natural[int(rng.integers(len(self.natural)))]
             if rng.random() < 0.3:
                 perm = tuple(rng.permutation(3))
@@ -1317,7 +1318,7 @@ class _Builder:
         rho = np.exp(rng.uniform(*np.log(cfg.texture_density)))
         density = rho * self.f / z_ref
         # Bank textures carry v1's grain already; photographs get it here, as v1 gives it them.
-        grain = rng.uniform(*_GRAIN_AMPLITUDE) if natural and rng.random() < _GRAIN_PROB else 0.0
+        grain = rng.uniform(*_GRAIN_AMPLITUDE) if photo and rng.random() < _GRAIN_PROB else 0.0
         spec, shin = 0.0, 32.0
         if specular and rng.random() < 0.4:
             spec, shin = rng.uniform(0.1, 0.6), float(np.exp(rng.uniform(np.log(8), np.log(200))))
@@ -1745,6 +1746,17 @@ def _ground_axes(up: np.ndarray, heading: np.ndarray) -> np.ndarray:
     return np.array([np.cross(along, down), along, down])
 
 
+def _noise_1d(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Fractal noise in [0, 1] at n points: octaves of linearly interpolated random values."""
+    total = np.zeros(n)
+    x = np.linspace(0, 1, n)
+    persistence = rng.uniform(0.4, 0.75)
+    for octave in range(int(rng.integers(3, 7))):
+        knots = 4 * 2**octave + 1
+        total += persistence**octave * np.interp(x, np.linspace(0, 1, knots), rng.random(knots))
+    return (total - total.min()) / max(np.ptp(total), 1e-9)
+
+
 def _profile(rng: np.random.Generator, extent: float, height: float) -> tuple[np.ndarray, np.ndarray]:
     """A skyline: heights (>= 0) at positions over [-extent, extent]: rolling hills, a tree
     line (bumpy) or buildings (steps)."""
@@ -1752,10 +1764,9 @@ def _profile(rng: np.random.Generator, extent: float, height: float) -> tuple[np
     xs = np.linspace(-extent, extent, n)
     style = rng.choice(3)
     if style == 0:
-        noise = _fractal_noise(rng, n)[0, :, 0]
-        heights = height * (0.2 + 0.8 * noise)
+        heights = height * (0.2 + 0.8 * _noise_1d(rng, n))
     elif style == 1:
-        heights = height * (0.4 + 0.3 * _fractal_noise(rng, n)[0, :, 0] + 0.3 * rng.random(n) ** 2)
+        heights = height * (0.4 + 0.3 * _noise_1d(rng, n) + 0.3 * rng.random(n) ** 2)
     else:
         edges = np.sort(rng.uniform(-extent, extent, int(rng.integers(8, 40))))
         levels = height * rng.uniform(0.1, 1.0, edges.size + 1)
