@@ -432,7 +432,7 @@ class TestV2Elements:
             checked += inner.sum()
             shadowed += (at_match[inner] > 0.99).sum()
         # Light through a cut-out's holes can make 1-pixel spots that one view samples and the
-        # other misses (measured: all of 11,272 pixels agree here; 2 in 8,400 did elsewhere).
+        # other misses (measured: all of 11,257 pixels agree here; 2 in 8,400 did elsewhere).
         assert checked > 1000 and shadowed > 0.995 * checked
 
     def test_highlights_and_reflections_differ_between_views_only_in_the_final_images(self):

@@ -927,21 +927,26 @@ def _footprint(P: Vec, n: Vec, focal: float, baseline: float) -> np.ndarray:
     at a grazing angle by one camera only) for the views to agree; the half weight of the column
     direction only tempers vertical aliasing. A function of the point, like the colour.
 
-    For a ray D = (P - O) / Z from camera centre O, dP/dx = (Z / f) (e_x - D n_x / (n . D)).
+    For a ray D = (P - O) / Z from camera centre O, dP/dx = (Z / f) (e_x - D n_x / (n . D)), so
+    |dP/dx|^2 (f / Z)^2 = 1 + a (a |D|^2 - 2 D_x) with a = n_x / (n . D); the right camera's D
+    is the left one's less (b / Z, 0, 0).
     """
-    Z = P[2]
-    scale = None
-    for ox in (0.0, baseline):
-        D = ((P[0] - ox) / Z, P[1] / Z, np.float32(1))
-        nD = _dot(n, D)
-        nD = np.where(np.abs(nD) < 0.02, np.copysign(np.float32(0.02), nD), nD)
-        DD = D[0] * D[0] + D[1] * D[1] + 1
-        ax, ay = n[0] / nD, n[1] / nD
-        sx = 1 - 2 * D[0] * ax + DD * ax * ax
-        sy = 1 - 2 * D[1] * ay + DD * ay * ay
-        view = np.maximum(sx, 0.25 * sy)
-        scale = view if scale is None else np.maximum(scale, view)
-    return (Z / np.float32(focal) * np.minimum(np.sqrt(np.maximum(scale, 0)), 32)).astype(np.float32)
+    iz = 1 / P[2]
+    dx, dy = P[0] * iz, P[1] * iz
+    nD = n[0] * dx + n[1] * dy + n[2]
+    DD = dx * dx + dy * dy + 1
+    shift = np.float32(baseline) * iz
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = n[0] / nD
+        scale = 1 + a * (a * DD - 2 * dx)
+        dxr = dx - shift
+        ar = n[0] / (nD - n[0] * shift)
+        np.fmax(scale, 1 + ar * (ar * (DD - shift * (dx + dxr)) - 2 * dxr), out=scale)
+        ay = n[1] / nD
+        np.fmax(scale, 0.25 * (1 + ay * (ay * DD - 2 * dy)), out=scale)
+        # Grazing rays (n . D -> 0) are capped at 32 pixels' worth; fmin also maps NaN there.
+        np.fmin(scale, np.float32(1024), out=scale)
+    return (np.sqrt(np.maximum(scale, 0)) * (P[2] / np.float32(focal))).astype(np.float32, copy=False)
 
 
 def _shade(scene: Scene, shape: Shape, P: Vec, O: tuple[float, float, float], lit: np.ndarray,
@@ -1047,8 +1052,10 @@ def _shade_view(scene: Scene, view: int, v: _View) -> tuple[np.ndarray, np.ndarr
     H, W = cam.height, cam.width
     image = np.zeros((H, W, 3), np.float32)
     extra = np.zeros((H, W, 3), np.float32)
+    # Flat views: one index array per scatter instead of two.
+    image_flat, extra_flat = image.reshape(-1, 3), extra.reshape(-1, 3)
     O = cam.origin(view)
-    lit = _shadows(scene, view, v)
+    lit = _shadows(scene, view, v).ravel()
     water = None
     if scene.sky is not None:
         yy, xx = np.nonzero(v.layer == 0)
@@ -1060,11 +1067,12 @@ def _shade_view(scene: Scene, view: int, v: _View) -> tuple[np.ndarray, np.ndarr
         yy, xx = _pixels(v, k + scene.first_id, box)
         if not yy.size:
             continue
+        flat = yy * W + xx
         P = _points(cam, view, v, yy, xx)
-        rgb, spec, n = _shade(scene, shape, P, O, lit[yy, xx], scene.light, True)
-        image[yy, xx] = rgb
+        rgb, spec, n = _shade(scene, shape, P, O, lit[flat], scene.light, True)
+        image_flat[flat] = rgb
         if spec is not None:
-            extra[yy, xx] = spec
+            extra_flat[flat] = spec
         if k == scene.water and scene.shading == "all":
             pl, _ = shape.to_local(P)
             wet = shape.material.water_mask(pl[0], pl[1])
@@ -1614,7 +1622,7 @@ class _Builder:
             for a, b in zip(tops[:-1], tops[1:]):
                 a, b = a - drop, b - drop
                 sag = h * rng.uniform(0.05, 0.3)
-                pts = [a + (b - a) * s - up * sag * 4 * s * (1 - s) for s in np.linspace(0, 1, 5)]
+                pts = [a + (b - a) * s - up * sag * 4 * s * (1 - s) for s in np.linspace(0, 1, 4)]
                 for p, q in zip(pts[:-1], pts[1:]):
                     self.segment(p, q, wire)
 
@@ -1627,7 +1635,9 @@ class _Builder:
         r = 0.6 * max(a[2], b[2]) / self.f
         if min(a[2], b[2]) - r < 1.001:
             return
-        self.shapes.append(Cylinder((a + b) / 2, np.array([x, np.cross(z, x), z]), r, length / 2, material))
+        segment = Cylinder((a + b) / 2, np.array([x, np.cross(z, x), z]), r, length / 2, material)
+        segment.caster = False  # a wire's shadow is a line few pixels would show, at a cost per receiver
+        self.shapes.append(segment)
 
     def indoor(self) -> Scene:
         rng, cfg = self.rng, self.cfg
