@@ -8,7 +8,7 @@ TORCH_VERSION := 2.13.0
 SOURCES := pyproject.toml CMakeLists.txt $(wildcard csrc/*.cpp csrc/*.h) build_support/torch_requirement.py \
            $(shell find ltnet -name "*.py" -not -path "*/__pycache__/*")
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench clean lint format
 
 # Stamp file: rebuilt when the build inputs change. The install is editable (Python edits are live)
 # and built without isolation against the venv's torch, which the metadata then pins.
@@ -30,6 +30,25 @@ test: install
 
 bench: install
 	$(BIN)/python -m bench.kernels --json build/bench/kernels.json
+
+# Style: ruff (lint + format check) for Python, clang-format for the kernels. `make format` fixes.
+LINT_TOOLS := $(BIN)/.lint-tools
+PY_SOURCES := ltnet tests bench build_support
+CXX_SOURCES := $(wildcard csrc/*.cpp csrc/*.h)
+$(LINT_TOOLS): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet "ruff==0.17.7" "clang-format==23.1.5"
+	touch $@
+
+lint: $(LINT_TOOLS)
+	$(BIN)/ruff check $(PY_SOURCES)
+	$(BIN)/ruff format --check $(PY_SOURCES)
+	$(BIN)/clang-format --dry-run --Werror $(CXX_SOURCES)
+
+format: $(LINT_TOOLS)
+	$(BIN)/ruff check --fix $(PY_SOURCES)
+	$(BIN)/ruff format $(PY_SOURCES)
+	$(BIN)/clang-format -i $(CXX_SOURCES)
 
 clean:
 	rm -rf build $(VENV)
