@@ -182,6 +182,22 @@ class TestScorer:
         assert list(log[0]) == ["step", "heldout", "call"]
         assert [(r["step"], r["heldout"]) for r in log] == [("1", "3"), ("2", "1"), ("3", "2"), ("4", "nan")]
 
+    def test_patience_stops_after_that_many_validations_without_a_better_score(self, tmp_path):
+        # 16 steps, validations after each: best at step 2, then 3 validations without a better
+        # one (steps 3, 4, 5): the run stops at step 5 (no second validation of the same weights)
+        # and keeps the step-2 weights as best.pt.
+        scorer = ScriptedScorer([3.0, 1.0, 2.0, 1.5, 1.0, 0.5])
+        summary = Trainer(config(tmp_path, val_every=1, steps=16, patience=3), model=TinyNet(), train_dataset=Pairs(),
+                          val_dataset=Pairs(), objective=Regression(), scorer=scorer).fit()
+        assert summary["stopped_early"] and summary["completed"] and summary["step"] == 5
+        assert summary["best"] == {"heldout": 1.0, "step": 2} and len(scorer.calls) == 5
+        assert [r["step"] for r in rows(tmp_path / "val.csv")] == ["1", "2", "3", "4", "5"]
+        assert (tmp_path / "final.pt").is_file()
+
+    def test_patience_needs_validations(self, tmp_path):
+        with pytest.raises(ValueError, match="--patience needs --val-every"):
+            config(tmp_path, patience=2)
+
     def test_a_scorer_without_the_interface_is_named(self, tmp_path):
         class Nameless:
             columns = scalars = ("x",)

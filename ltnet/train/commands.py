@@ -187,6 +187,8 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
                      help="its constructor arguments (e.g. split=val)")
     val.add_argument("--val-every", type=int, metavar="N", help="validate every N steps, 0: only at the end")
     val.add_argument("--val-limit", type=int, metavar="N", help="validate on the first N pairs")
+    val.add_argument("--patience", type=int, metavar="N",
+                     help="stop once N validations in a row did not beat the best (0: never)")
 
     model = parser.add_argument_group("model")
     model.add_argument("--max-disp", type=int, metavar="D", help=f"disparity range, a multiple of {DISP_MULTIPLE}")

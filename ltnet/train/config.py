@@ -86,6 +86,8 @@ class TrainConfig:
         val_every: validate every N steps and at the end (0: only when a validation set is
             given, at the end). The best EPE's weights go to ``best.pt``.
         val_limit: validate on the first N pairs only.
+        patience: stop early once this many validations in a row brought no better score than
+            the best (0: never); the run then counts as completed.
         crop: (h, w) training crop, multiples of 32, w >= max_disp.
         occlusion_prob: probability of the right-image occlusion patch.
         jitter: asymmetric colour jitter.
@@ -142,6 +144,7 @@ class TrainConfig:
     val_dataset_args: dict[str, Any] = field(default_factory=dict)
     val_every: int = 0
     val_limit: int | None = None
+    patience: int = 0
     crop: tuple[int, int] = (256, 512)
     occlusion_prob: float = 0.5
     jitter: bool = True
@@ -250,6 +253,10 @@ class TrainConfig:
             raise ValueError(f"--grad-clip must be > 0, got {self.grad_clip}")
         if self.weight_decay < 0:
             raise ValueError(f"--weight-decay must be >= 0, got {self.weight_decay}")
+        if self.patience < 0:
+            raise ValueError(f"--patience must be >= 0 (0: never stop early), got {self.patience}")
+        if self.patience and not self.val_every:
+            raise ValueError("--patience needs --val-every N (validations to count)")
         if self.cycle_steps < 0:
             raise ValueError(f"--cycle-steps must be >= 0 (0: no restarts), got {self.cycle_steps}")
         if not 0.0 <= self.ema_decay < 1.0:
@@ -322,7 +329,7 @@ def _positive_multiple(name: str, value: Any, multiple: int) -> None:
 
 # Field converters: TOML and argparse give the right kinds mostly; these normalise the rest.
 _INT = {"val_every", "val_limit", "synthetic_length", "max_disp", "steps", "epochs", "batch_size",
-        "warmup_steps", "cycle_steps", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
+        "warmup_steps", "cycle_steps", "patience", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
         "stage1_steps", "stage1_epochs", "stage2_steps", "stage2_epochs"}
 _FLOAT = {"occlusion_prob", "lr", "gamma", "min_lr", "weight_decay", "grad_clip", "ema_decay", "stage2_lr", "label_png_scale"}
 _BOOL = {"jitter", "reference_ops", "progress", "tensorboard", "exclude_water", "channels_last"}

@@ -215,6 +215,8 @@ class Trainer:
         self.best: dict[str, Any] | None = None
         self.resumed_from: Path | None = None
         self._consecutive_skips = 0
+        self.stopped_early = False
+        self._validated_at: int | None = None
         self._last_row: dict[str, Any] = {}
         self.run_log = RunLog(
             self.out, log_columns(self.objective.components), ("step", *self.scorer.columns), self.dist.is_main
@@ -308,7 +310,7 @@ class Trainer:
             self.run_log.close()
         if window.steps:
             self.elapsed_s += window.seconds()
-        return self._finish(completed=self.step >= self.total_steps, last_row=self._last_row)
+        return self._finish(completed=self.step >= self.total_steps or self.stopped_early, last_row=self._last_row)
 
     def _run_epoch(self, stop: _StopRequest, window: StepWindow) -> bool:
         """The rest of the current epoch (from where the step count puts it); True when a stop
@@ -369,7 +371,15 @@ class Trainer:
             started = time.perf_counter()
             self.validate()
             window.pause(time.perf_counter() - started)  # throughput counts training only
+            if self.dist.any(self._no_progress_for(config.patience), self.device):
+                self.stopped_early = stopped = True
         return stopped
+
+    def _no_progress_for(self, patience: int) -> bool:
+        """Whether ``patience`` validations (> 0) have passed since the best one (rank 0 knows)."""
+        if not patience or self.best is None:
+            return False
+        return self.step - int(self.best["step"]) >= patience * self.config.val_every
 
     def _stop_agreed(self, stop: _StopRequest) -> bool:
         """Whether any rank was asked to stop. Every rank must stop at the same step (the next
@@ -406,6 +416,7 @@ class Trainer:
             self._set_training_mode()
             self.run_log.val_row(self.step, result, self.scorer.scalars)
             self._keep_if_best(result[self.scorer.name])
+        self._validated_at = self.step
         self.dist.barrier()
         return result
 
@@ -418,7 +429,7 @@ class Trainer:
 
     def _finish(self, completed: bool, last_row: Mapping[str, Any] | None = None) -> dict[str, Any]:
         self.dist.broadcast_buffers(self.model)
-        if completed and self.validating:
+        if completed and self.validating and self._validated_at != self.step:
             self.validate()
         self.save_checkpoint()
         final = self.out / ckpt.FINAL_WEIGHTS
@@ -426,6 +437,7 @@ class Trainer:
             ckpt.save_weights_atomically(self.weights, final)
         summary = {
             "completed": completed,
+            "stopped_early": self.stopped_early,
             "step": self.step,
             "total_steps": self.total_steps,
             "steps_per_epoch": self.steps_per_epoch,
