@@ -1,11 +1,15 @@
 // Scatter-based disparity warp: each source pixel's disparity moves along its row to the other view;
 // the largest disparity wins a collision (the nearer surface occludes the farther one).
+#include <ATen/ATen.h>
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
 
 #include <cmath>
+#include <cstdint>
 #include <limits>
+#include <string>
+#include <tuple>
 #include <vector>
 
 #include "ops.h"
@@ -14,15 +18,16 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "forward_warp";
+constexpr const char* kBackwardOp = "forward_warp_backward";
 
 struct WarpMode {
-  bool to_left;   // source x lands at x + d (disp is the right view's), else at x - d
-  bool nearest;   // target floor(p + 0.5), else floor(p)
+  bool to_left;  // source x lands at x + d (disp is the right view's), else at x - d
+  bool nearest;  // target floor(p + 0.5), else floor(p)
 };
 
 WarpMode parse_mode(c10::string_view to, c10::string_view rounding) {
-  TORCH_CHECK_VALUE(to == "left" || to == "right", kOp, ": to must be \"left\" or \"right\", got \"",
-                    std::string(to), "\"");
+  TORCH_CHECK_VALUE(to == "left" || to == "right", kOp, ": to must be \"left\" or \"right\", got \"", std::string(to),
+                    "\"");
   TORCH_CHECK_VALUE(rounding == "nearest" || rounding == "floor", kOp,
                     ": rounding must be \"nearest\" or \"floor\", got \"", std::string(rounding), "\"");
   return {to == "left", rounding == "nearest"};
@@ -64,7 +69,49 @@ void find_winners(const scalar_t* disp_row, int64_t W, WarpMode mode, acc_t* bes
   }
 }
 
-int64_t grain_rows(int64_t W) { return std::max<int64_t>(1, 16384 / std::max<int64_t>(1, W)); }
+// Rows are (b, y) of a contiguous (B, 1, H, W) map. One row per task: every write of a row stays
+// in that task, so results do not depend on the thread count. A row costs two passes over W
+// (find the winners, write the outputs), hence the grain for 2 W.
+template <typename scalar_t>
+void forward_warp_impl(const scalar_t* __restrict__ disp_ptr, int64_t rows, int64_t W, WarpMode mode,
+                       scalar_t* __restrict__ warped_ptr, scalar_t* __restrict__ valid_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  at::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> best(W + 1);
+    std::vector<int64_t> winner(W + 1);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t offset = row * W;
+      find_winners<scalar_t, acc_t>(disp_ptr + offset, W, mode, best.data(), winner.data());
+      for (int64_t t = 0; t < W; ++t) {
+        const bool landed = winner[t] >= 0;
+        warped_ptr[offset + t] = landed ? disp_ptr[offset + winner[t]] : scalar_t(0);
+        valid_ptr[offset + t] = landed ? scalar_t(1) : scalar_t(0);
+      }
+    }
+  });
+}
+
+template <typename scalar_t>
+void forward_warp_backward_impl(const scalar_t* __restrict__ grad_ptr, const scalar_t* __restrict__ disp_ptr,
+                                int64_t rows, int64_t W, WarpMode mode, scalar_t* __restrict__ grad_disp_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  at::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> best(W + 1);
+    std::vector<int64_t> winner(W + 1), won_target(W);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t offset = row * W;
+      find_winners<scalar_t, acc_t>(disp_ptr + offset, W, mode, best.data(), winner.data());
+      for (int64_t x = 0; x < W; ++x) won_target[x] = -1;
+      for (int64_t t = 0; t < W; ++t) {
+        if (winner[t] >= 0) won_target[winner[t]] = t;
+      }
+      // Gather: a source takes the gradient of the target it won, or 0.
+      for (int64_t x = 0; x < W; ++x) {
+        grad_disp_ptr[offset + x] = won_target[x] >= 0 ? grad_ptr[offset + won_target[x]] : scalar_t(0);
+      }
+    }
+  });
+}
 
 }  // namespace
 
@@ -80,36 +127,18 @@ std::tuple<at::Tensor, at::Tensor> forward_warp(const at::Tensor& disp_in, c10::
   const auto disp = disp_in.contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, disp.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* disp_ptr = disp.const_data_ptr<scalar_t>();
-    scalar_t* warped_ptr = warped.mutable_data_ptr<scalar_t>();
-    scalar_t* valid_ptr = valid.mutable_data_ptr<scalar_t>();
-    // One row per task: every write of a row stays in that task, so results do not depend on
-    // the thread count.
-    at::parallel_for(0, B * H, grain_rows(W), [&](int64_t begin, int64_t end) {
-      std::vector<acc_t> best(W + 1);
-      std::vector<int64_t> winner(W + 1);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t offset = row * W;
-        find_winners<scalar_t, acc_t>(disp_ptr + offset, W, mode, best.data(), winner.data());
-        for (int64_t t = 0; t < W; ++t) {
-          const bool landed = winner[t] >= 0;
-          warped_ptr[offset + t] = landed ? disp_ptr[offset + winner[t]] : scalar_t(0);
-          valid_ptr[offset + t] = landed ? scalar_t(1) : scalar_t(0);
-        }
-      }
-    });
+    forward_warp_impl<scalar_t>(disp.const_data_ptr<scalar_t>(), B * H, W, mode, warped.mutable_data_ptr<scalar_t>(),
+                                valid.mutable_data_ptr<scalar_t>());
   });
   return {warped, valid};
 }
 
-at::Tensor forward_warp_backward(const at::Tensor& grad_warped_in, const at::Tensor& disp_in,
-                                 c10::string_view to, c10::string_view rounding) {
+at::Tensor forward_warp_backward(const at::Tensor& grad_warped_in, const at::Tensor& disp_in, c10::string_view to,
+                                 c10::string_view rounding) {
   check_disp(disp_in);
   const WarpMode mode = parse_mode(to, rounding);
-  TORCH_CHECK_VALUE(grad_warped_in.sizes() == disp_in.sizes(), kOp,
-                    "_backward: grad_warped must be ", detail::shape_string(disp_in), ", got ",
-                    detail::shape_string(grad_warped_in));
+  TORCH_CHECK_VALUE(grad_warped_in.sizes() == disp_in.sizes(), kBackwardOp, ": grad_warped must be ",
+                    detail::shape_string(disp_in), ", got ", detail::shape_string(grad_warped_in));
   const int64_t B = disp_in.size(0), H = disp_in.size(2), W = disp_in.size(3);
   auto grad_disp = at::empty({B, 1, H, W}, disp_in.options().memory_format(at::MemoryFormat::Contiguous));
   if (grad_disp.numel() == 0) return grad_disp;
@@ -117,26 +146,8 @@ at::Tensor forward_warp_backward(const at::Tensor& grad_warped_in, const at::Ten
   const auto grad_warped = grad_warped_in.to(disp.scalar_type()).contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, disp.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* disp_ptr = disp.const_data_ptr<scalar_t>();
-    const scalar_t* grad_ptr = grad_warped.const_data_ptr<scalar_t>();
-    scalar_t* grad_disp_ptr = grad_disp.mutable_data_ptr<scalar_t>();
-    at::parallel_for(0, B * H, grain_rows(W), [&](int64_t begin, int64_t end) {
-      std::vector<acc_t> best(W + 1);
-      std::vector<int64_t> winner(W + 1), won_target(W);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t offset = row * W;
-        find_winners<scalar_t, acc_t>(disp_ptr + offset, W, mode, best.data(), winner.data());
-        for (int64_t x = 0; x < W; ++x) won_target[x] = -1;
-        for (int64_t t = 0; t < W; ++t) {
-          if (winner[t] >= 0) won_target[winner[t]] = t;
-        }
-        // Gather: a source takes the gradient of the target it won, or 0.
-        for (int64_t x = 0; x < W; ++x) {
-          grad_disp_ptr[offset + x] = won_target[x] >= 0 ? grad_ptr[offset + won_target[x]] : scalar_t(0);
-        }
-      }
-    });
+    forward_warp_backward_impl<scalar_t>(grad_warped.const_data_ptr<scalar_t>(), disp.const_data_ptr<scalar_t>(), B * H,
+                                         W, mode, grad_disp.mutable_data_ptr<scalar_t>());
   });
   return grad_disp;
 }

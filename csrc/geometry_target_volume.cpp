@@ -1,10 +1,15 @@
 // Geometry Target Volume: attention times the other view's features shifted by each disparity.
 // side "left":  out[b, c, d, y, x] = attn[b, c, d, y, x] * target[b, c, y, x - d], 0 where x < d;
 // side "right": out[b, c, d, y, x] = attn[b, c, d, y, x] * target[b, c, y, x + d], 0 where x + d >= W.
+#include <ATen/ATen.h>
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
 
+#include <algorithm>
+#include <cstdint>
+#include <string>
+#include <tuple>
 #include <vector>
 
 #include "ops.h"
@@ -13,6 +18,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "geometry_target_volume";
+constexpr const char* kBackwardOp = "geometry_target_volume_backward";
 
 // Columns x in [first, last) read target column x + offset (offset = -d for "left", +d for "right").
 struct Shift {
@@ -35,8 +41,8 @@ void check_arguments(const at::Tensor& attn, const at::Tensor& target) {
   detail::check_rank(kOp, "target", target, 4, "(B, C, H, W)");
   TORCH_CHECK_VALUE(target.size(0) == attn.size(0) && target.size(1) == attn.size(1) &&
                         target.size(2) == attn.size(3) && target.size(3) == attn.size(4),
-                    kOp, ": target must be (B, C, H, W) = (", attn.size(0), ", ", attn.size(1), ", ",
-                    attn.size(3), ", ", attn.size(4), ") to match attn ", detail::shape_string(attn), ", got ",
+                    kOp, ": target must be (B, C, H, W) = (", attn.size(0), ", ", attn.size(1), ", ", attn.size(3),
+                    ", ", attn.size(4), ") to match attn ", detail::shape_string(attn), ", got ",
                     detail::shape_string(target));
   detail::check_floating(kOp, "attn", attn);
   TORCH_CHECK_TYPE(target.scalar_type() == attn.scalar_type(), kOp, ": target must have the dtype of attn (",
@@ -45,56 +51,94 @@ void check_arguments(const at::Tensor& attn, const at::Tensor& target) {
   detail::check_cpu(kOp, "target", target);
 }
 
-int64_t grain_rows(int64_t work_per_row) {
-  return std::max<int64_t>(1, 32768 / std::max<int64_t>(1, work_per_row));
+// Sizes of one call: attn and out (B, C, D, H, W), target (B, C, H, W).
+struct Sizes {
+  int64_t B, C, D, H, W;
+};
+
+template <typename scalar_t>
+void geometry_target_volume_impl(const scalar_t* __restrict__ attn_ptr, const scalar_t* __restrict__ target_ptr,
+                                 const Sizes& s, bool left, scalar_t* __restrict__ out_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t D = s.D, H = s.H, W = s.W;
+  // One task per volume row (b, c, d, y).
+  at::parallel_for(0, s.B * s.C * D * H, detail::grain_rows(W), [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t y = row % H, d = (row / H) % D, bc = row / (H * D);
+      const scalar_t* a = attn_ptr + row * W;
+      const scalar_t* t = target_ptr + (bc * H + y) * W;
+      scalar_t* o = out_ptr + row * W;
+      const Shift shift = shift_for(left, d, W);
+      for (int64_t x = 0; x < shift.first; ++x) o[x] = scalar_t(0);
+      for (int64_t x = shift.first; x < shift.last; ++x) {
+        o[x] = static_cast<scalar_t>(static_cast<acc_t>(a[x]) * static_cast<acc_t>(t[x + shift.offset]));
+      }
+      for (int64_t x = shift.last; x < W; ++x) o[x] = scalar_t(0);
+    }
+  });
+}
+
+template <typename scalar_t>
+void geometry_target_volume_backward_impl(const scalar_t* __restrict__ grad_ptr, const scalar_t* __restrict__ attn_ptr,
+                                          const scalar_t* __restrict__ target_ptr, const Sizes& s, bool left,
+                                          scalar_t* __restrict__ grad_attn_ptr,
+                                          scalar_t* __restrict__ grad_target_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t D = s.D, H = s.H, W = s.W;
+  // One task per target row (b, c, y): it owns that row of grad_target and the D rows of
+  // grad_attn above it, so the sum over d is a gather with no races.
+  at::parallel_for(0, s.B * s.C * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> sum(W);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t y = row % H, bc = row / H;
+      const scalar_t* t = target_ptr + row * W;
+      std::fill(sum.begin(), sum.end(), acc_t(0));
+      for (int64_t d = 0; d < D; ++d) {
+        const int64_t offset = ((bc * D + d) * H + y) * W;
+        const scalar_t* a = attn_ptr + offset;
+        const scalar_t* g = grad_ptr + offset;
+        scalar_t* ga = grad_attn_ptr + offset;
+        const Shift shift = shift_for(left, d, W);
+        for (int64_t x = 0; x < shift.first; ++x) ga[x] = scalar_t(0);
+        for (int64_t x = shift.first; x < shift.last; ++x) {
+          const acc_t gx = static_cast<acc_t>(g[x]);
+          ga[x] = static_cast<scalar_t>(gx * static_cast<acc_t>(t[x + shift.offset]));
+          sum[x + shift.offset] += gx * static_cast<acc_t>(a[x]);
+        }
+        for (int64_t x = shift.last; x < W; ++x) ga[x] = scalar_t(0);
+      }
+      scalar_t* gt = grad_target_ptr + row * W;
+      for (int64_t x = 0; x < W; ++x) gt[x] = static_cast<scalar_t>(sum[x]);
+    }
+  });
 }
 
 }  // namespace
 
-at::Tensor geometry_target_volume(const at::Tensor& attn_in, const at::Tensor& target_in,
-                                  c10::string_view side) {
+at::Tensor geometry_target_volume(const at::Tensor& attn_in, const at::Tensor& target_in, c10::string_view side) {
   check_arguments(attn_in, target_in);
   const bool left = parse_side(side);
-  const int64_t B = attn_in.size(0), C = attn_in.size(1), D = attn_in.size(2), H = attn_in.size(3),
-                W = attn_in.size(4);
+  const int64_t B = attn_in.size(0), C = attn_in.size(1), D = attn_in.size(2), H = attn_in.size(3), W = attn_in.size(4);
   auto out = at::empty({B, C, D, H, W}, attn_in.options().memory_format(at::MemoryFormat::Contiguous));
   if (out.numel() == 0) return out;
   const auto attn = attn_in.contiguous();
   const auto target = target_in.contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, attn.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* attn_ptr = attn.const_data_ptr<scalar_t>();
-    const scalar_t* target_ptr = target.const_data_ptr<scalar_t>();
-    scalar_t* out_ptr = out.mutable_data_ptr<scalar_t>();
-    // One task per volume row (b, c, d, y).
-    at::parallel_for(0, B * C * D * H, grain_rows(W), [&](int64_t begin, int64_t end) {
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t y = row % H, d = (row / H) % D, bc = row / (H * D);
-        const scalar_t* a = attn_ptr + row * W;
-        const scalar_t* t = target_ptr + (bc * H + y) * W;
-        scalar_t* o = out_ptr + row * W;
-        const Shift s = shift_for(left, d, W);
-        for (int64_t x = 0; x < s.first; ++x) o[x] = scalar_t(0);
-        for (int64_t x = s.first; x < s.last; ++x) {
-          o[x] = static_cast<scalar_t>(static_cast<acc_t>(a[x]) * static_cast<acc_t>(t[x + s.offset]));
-        }
-        for (int64_t x = s.last; x < W; ++x) o[x] = scalar_t(0);
-      }
-    });
+    geometry_target_volume_impl<scalar_t>(attn.const_data_ptr<scalar_t>(), target.const_data_ptr<scalar_t>(),
+                                          {B, C, D, H, W}, left, out.mutable_data_ptr<scalar_t>());
   });
   return out;
 }
 
-std::tuple<at::Tensor, at::Tensor> geometry_target_volume_backward(
-    const at::Tensor& grad_out_in, const at::Tensor& attn_in, const at::Tensor& target_in,
-    c10::string_view side) {
+std::tuple<at::Tensor, at::Tensor> geometry_target_volume_backward(const at::Tensor& grad_out_in,
+                                                                   const at::Tensor& attn_in,
+                                                                   const at::Tensor& target_in, c10::string_view side) {
   check_arguments(attn_in, target_in);
   const bool left = parse_side(side);
-  TORCH_CHECK_VALUE(grad_out_in.sizes() == attn_in.sizes(), kOp, "_backward: grad_out must be ",
+  TORCH_CHECK_VALUE(grad_out_in.sizes() == attn_in.sizes(), kBackwardOp, ": grad_out must be ",
                     detail::shape_string(attn_in), ", got ", detail::shape_string(grad_out_in));
-  const int64_t B = attn_in.size(0), C = attn_in.size(1), D = attn_in.size(2), H = attn_in.size(3),
-                W = attn_in.size(4);
+  const int64_t B = attn_in.size(0), C = attn_in.size(1), D = attn_in.size(2), H = attn_in.size(3), W = attn_in.size(4);
   auto grad_attn = at::empty({B, C, D, H, W}, attn_in.options().memory_format(at::MemoryFormat::Contiguous));
   auto grad_target = at::empty({B, C, H, W}, target_in.options().memory_format(at::MemoryFormat::Contiguous));
   if (grad_attn.numel() == 0 && grad_target.numel() == 0) return {grad_attn, grad_target};
@@ -104,38 +148,9 @@ std::tuple<at::Tensor, at::Tensor> geometry_target_volume_backward(
   const auto grad_out = grad_out_in.to(attn.scalar_type()).contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, attn.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* attn_ptr = attn.const_data_ptr<scalar_t>();
-    const scalar_t* target_ptr = target.const_data_ptr<scalar_t>();
-    const scalar_t* grad_ptr = grad_out.const_data_ptr<scalar_t>();
-    scalar_t* grad_attn_ptr = grad_attn.mutable_data_ptr<scalar_t>();
-    scalar_t* grad_target_ptr = grad_target.mutable_data_ptr<scalar_t>();
-    // One task per target row (b, c, y): it owns that row of grad_target and the D rows of
-    // grad_attn above it, so the sum over d is a gather with no races.
-    at::parallel_for(0, B * C * H, grain_rows(W * D), [&](int64_t begin, int64_t end) {
-      std::vector<acc_t> sum(W);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t y = row % H, bc = row / H;
-        const scalar_t* t = target_ptr + row * W;
-        std::fill(sum.begin(), sum.end(), acc_t(0));
-        for (int64_t d = 0; d < D; ++d) {
-          const int64_t offset = ((bc * D + d) * H + y) * W;
-          const scalar_t* a = attn_ptr + offset;
-          const scalar_t* g = grad_ptr + offset;
-          scalar_t* ga = grad_attn_ptr + offset;
-          const Shift s = shift_for(left, d, W);
-          for (int64_t x = 0; x < s.first; ++x) ga[x] = scalar_t(0);
-          for (int64_t x = s.first; x < s.last; ++x) {
-            const acc_t gx = static_cast<acc_t>(g[x]);
-            ga[x] = static_cast<scalar_t>(gx * static_cast<acc_t>(t[x + s.offset]));
-            sum[x + s.offset] += gx * static_cast<acc_t>(a[x]);
-          }
-          for (int64_t x = s.last; x < W; ++x) ga[x] = scalar_t(0);
-        }
-        scalar_t* gt = grad_target_ptr + row * W;
-        for (int64_t x = 0; x < W; ++x) gt[x] = static_cast<scalar_t>(sum[x]);
-      }
-    });
+    geometry_target_volume_backward_impl<scalar_t>(
+        grad_out.const_data_ptr<scalar_t>(), attn.const_data_ptr<scalar_t>(), target.const_data_ptr<scalar_t>(),
+        {B, C, D, H, W}, left, grad_attn.mutable_data_ptr<scalar_t>(), grad_target.mutable_data_ptr<scalar_t>());
   });
   return {grad_attn, grad_target};
 }

@@ -1,9 +1,12 @@
 // Operator schemas and CPU implementations of the ltnet library, plus the Python module stub.
-// Autograd and fake (meta) kernels are registered from Python (ltnet/ops/_register.py).
+// Autograd and fake (meta) kernels are registered from Python, next to each op's wrapper:
+// ltnet/ops/<op>.py (torch.library.register_autograd and register_fake).
 #include <Python.h>
 #include <torch/library.h>
 
+#include <cstdint>
 #include <sstream>
+#include <string>
 
 #include "ops.h"
 
@@ -19,17 +22,15 @@ std::string shape_string(const at::Tensor& t) {
 
 void check_floating(const char* op, const char* name, const at::Tensor& t) {
   const auto dtype = t.scalar_type();
-  TORCH_CHECK_TYPE(dtype == at::kFloat || dtype == at::kDouble || dtype == at::kBFloat16, op, ": ",
-                   name, " must be float32, float64 or bfloat16, got ", dtype);
+  TORCH_CHECK_TYPE(dtype == at::kFloat || dtype == at::kDouble || dtype == at::kBFloat16, op, ": ", name,
+                   " must be float32, float64 or bfloat16, got ", dtype);
 }
 
 void check_cpu(const char* op, const char* name, const at::Tensor& t) {
-  TORCH_CHECK(t.device().is_cpu(), op, ": ", name, " must be a CPU tensor for the native kernel, got ",
-              t.device());
+  TORCH_CHECK(t.device().is_cpu(), op, ": ", name, " must be a CPU tensor for the native kernel, got ", t.device());
 }
 
-void check_rank(const char* op, const char* name, const at::Tensor& t, int64_t rank,
-                const char* expected) {
+void check_rank(const char* op, const char* name, const at::Tensor& t, int64_t rank, const char* expected) {
   TORCH_CHECK_VALUE(t.dim() == rank, op, ": ", name, " must be ", expected, ", got ", shape_string(t));
 }
 
@@ -37,11 +38,13 @@ void check_rank(const char* op, const char* name, const at::Tensor& t, int64_t r
 
 TORCH_LIBRARY(ltnet, m) {
   m.def("correlation_volumes(Tensor feat_left, Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
-  m.def("correlation_volumes_backward(Tensor grad_left, Tensor grad_right, Tensor feat_left, "
-        "Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
+  m.def(
+      "correlation_volumes_backward(Tensor grad_left, Tensor grad_right, Tensor feat_left, "
+      "Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
   m.def("geometry_target_volume(Tensor attn, Tensor target, str side) -> Tensor");
-  m.def("geometry_target_volume_backward(Tensor grad_out, Tensor attn, Tensor target, str side) "
-        "-> (Tensor, Tensor)");
+  m.def(
+      "geometry_target_volume_backward(Tensor grad_out, Tensor attn, Tensor target, str side) "
+      "-> (Tensor, Tensor)");
   m.def("topk_soft_argmin(Tensor cost, int k) -> Tensor");
   m.def("topk_soft_argmin_backward(Tensor grad_out, Tensor cost, int k) -> Tensor");
   m.def("forward_warp(Tensor disp, str to, str rounding) -> (Tensor, Tensor)");

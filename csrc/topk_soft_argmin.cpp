@@ -1,9 +1,11 @@
 // Top-k soft-argmin regression: per pixel, a softmax over the k largest costs, weighted by bin index.
+#include <ATen/ATen.h>
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
 
 #include <cmath>
+#include <cstdint>
 #include <vector>
 
 #include "ops.h"
@@ -12,6 +14,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "topk_soft_argmin";
+constexpr const char* kBackwardOp = "topk_soft_argmin_backward";
 
 // NaN ranks above every number (as torch.argmax does), and the first of equals stays ahead:
 // scanning bins in order and inserting only on "strictly greater" keeps the lower index first.
@@ -23,8 +26,7 @@ inline bool ranks_above(acc_t a, acc_t b) {
 
 // Keeps the k best (value, bin) pairs of one pixel in descending order.
 template <typename acc_t>
-inline void insert_candidate(acc_t* values, int64_t* bins, int64_t& count, int64_t k, acc_t value,
-                             int64_t bin) {
+inline void insert_candidate(acc_t* values, int64_t* bins, int64_t& count, int64_t k, acc_t value, int64_t bin) {
   if (count == k && !ranks_above(value, values[k - 1])) return;
   int64_t pos = count < k ? count++ : k - 1;
   while (pos > 0 && ranks_above(value, values[pos - 1])) {
@@ -39,8 +41,8 @@ inline void insert_candidate(acc_t* values, int64_t* bins, int64_t& count, int64
 // k = 2, LTNet's setting: the two best bins of every pixel of a row tracked in flat arrays with
 // selects instead of branches, so the loop over x vectorises. Same ranking as insert_candidate.
 template <typename scalar_t, typename acc_t>
-void select_row_top2(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t W, acc_t* values,
-                     int64_t* bins, acc_t* first, acc_t* second, acc_t* first_bin, acc_t* second_bin) {
+void select_row_top2(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t W, acc_t* values, int64_t* bins,
+                     acc_t* first, acc_t* second, acc_t* first_bin, acc_t* second_bin) {
   for (int64_t x = 0; x < W; ++x) {
     const acc_t a = static_cast<acc_t>(cost_row[x]), b = static_cast<acc_t>(cost_row[plane + x]);
     const bool swap = (b > a) | ((b != b) & (a == a));  // ranks_above(b, a), NaN-aware
@@ -73,8 +75,8 @@ void select_row_top2(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t
 
 // For one row (b, y): fills values/bins (W x k, descending per pixel) from cost[b, :, y, :].
 template <typename scalar_t, typename acc_t>
-void select_row(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t W, int64_t k,
-                acc_t* values, int64_t* bins, int64_t* counts, acc_t* scratch) {
+void select_row(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t W, int64_t k, acc_t* values, int64_t* bins,
+                int64_t* counts, acc_t* scratch) {
   if (k == 2) {
     select_row_top2<scalar_t, acc_t>(cost_row, D, plane, W, values, bins, scratch, scratch + W, scratch + 2 * W,
                                      scratch + 3 * W);
@@ -109,12 +111,59 @@ void check_arguments(const at::Tensor& cost, int64_t k) {
   detail::check_rank(kOp, "cost", cost, 4, "(B, D, H, W)");
   detail::check_floating(kOp, "cost", cost);
   detail::check_cpu(kOp, "cost", cost);
-  TORCH_CHECK_VALUE(k >= 1 && k <= cost.size(1), kOp, ": k must be in [1, D] = [1, ", cost.size(1),
-                    "], got ", k);
+  TORCH_CHECK_VALUE(k >= 1 && k <= cost.size(1), kOp, ": k must be in [1, D] = [1, ", cost.size(1), "], got ", k);
 }
 
-int64_t grain_rows(int64_t work_per_row) {
-  return std::max<int64_t>(1, 32768 / std::max<int64_t>(1, work_per_row));
+// Sizes of one call: cost (B, D, H, W), out (B, 1, H, W).
+struct Sizes {
+  int64_t B, D, H, W;
+};
+
+template <typename scalar_t>
+void topk_soft_argmin_impl(const scalar_t* __restrict__ cost_ptr, const Sizes& s, int64_t k,
+                           scalar_t* __restrict__ out_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t D = s.D, H = s.H, W = s.W;
+  at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> values(W * k), probs(k), scratch(4 * W);
+    std::vector<int64_t> bins(W * k), counts(W);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t b = row / H, y = row % H;
+      select_row<scalar_t, acc_t>(cost_ptr + (b * D * H + y) * W, D, H * W, W, k, values.data(), bins.data(),
+                                  counts.data(), scratch.data());
+      for (int64_t x = 0; x < W; ++x) {
+        out_ptr[row * W + x] =
+            static_cast<scalar_t>(soft_argmin<acc_t>(values.data() + x * k, bins.data() + x * k, k, probs.data()));
+      }
+    }
+  });
+}
+
+template <typename scalar_t>
+void topk_soft_argmin_backward_impl(const scalar_t* __restrict__ grad_ptr, const scalar_t* __restrict__ cost_ptr,
+                                    const Sizes& s, int64_t k, scalar_t* __restrict__ grad_cost_ptr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t D = s.D, H = s.H, W = s.W;
+  at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> values(W * k), probs(k), scratch(4 * W);
+    std::vector<int64_t> bins(W * k), counts(W);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t b = row / H, y = row % H;
+      const int64_t row_offset = (b * D * H + y) * W;
+      select_row<scalar_t, acc_t>(cost_ptr + row_offset, D, H * W, W, k, values.data(), bins.data(), counts.data(),
+                                  scratch.data());
+      for (int64_t x = 0; x < W; ++x) {
+        const int64_t* pixel_bins = bins.data() + x * k;
+        const acc_t out = soft_argmin<acc_t>(values.data() + x * k, pixel_bins, k, probs.data());
+        const acc_t grad = static_cast<acc_t>(grad_ptr[row * W + x]);
+        // d out / d cost[i_j] = p_j (i_j - out); each pixel owns its own bins, so no races.
+        for (int64_t j = 0; j < k; ++j) {
+          grad_cost_ptr[row_offset + pixel_bins[j] * H * W + x] =
+              static_cast<scalar_t>(grad * probs[j] * (static_cast<acc_t>(pixel_bins[j]) - out));
+        }
+      }
+    }
+  });
 }
 
 }  // namespace
@@ -127,22 +176,7 @@ at::Tensor topk_soft_argmin(const at::Tensor& cost_in, int64_t k) {
   const auto cost = cost_in.contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, cost.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* cost_ptr = cost.const_data_ptr<scalar_t>();
-    scalar_t* out_ptr = out.mutable_data_ptr<scalar_t>();
-    at::parallel_for(0, B * H, grain_rows(W * D), [&](int64_t begin, int64_t end) {
-      std::vector<acc_t> values(W * k), probs(k), scratch(4 * W);
-      std::vector<int64_t> bins(W * k), counts(W);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t b = row / H, y = row % H;
-        select_row<scalar_t, acc_t>(cost_ptr + (b * D * H + y) * W, D, H * W, W, k, values.data(),
-                                    bins.data(), counts.data(), scratch.data());
-        for (int64_t x = 0; x < W; ++x) {
-          out_ptr[row * W + x] =
-              static_cast<scalar_t>(soft_argmin<acc_t>(values.data() + x * k, bins.data() + x * k, k, probs.data()));
-        }
-      }
-    });
+    topk_soft_argmin_impl<scalar_t>(cost.const_data_ptr<scalar_t>(), {B, D, H, W}, k, out.mutable_data_ptr<scalar_t>());
   });
   return out;
 }
@@ -152,7 +186,7 @@ at::Tensor topk_soft_argmin_backward(const at::Tensor& grad_out_in, const at::Te
   const int64_t B = cost_in.size(0), D = cost_in.size(1), H = cost_in.size(2), W = cost_in.size(3);
   TORCH_CHECK_VALUE(grad_out_in.dim() == 4 && grad_out_in.size(0) == B && grad_out_in.size(1) == 1 &&
                         grad_out_in.size(2) == H && grad_out_in.size(3) == W,
-                    kOp, "_backward: grad_out must be (", B, ", 1, ", H, ", ", W, "), got ",
+                    kBackwardOp, ": grad_out must be (", B, ", 1, ", H, ", ", W, "), got ",
                     detail::shape_string(grad_out_in));
   auto grad_cost = at::zeros({B, D, H, W}, cost_in.options().memory_format(at::MemoryFormat::Contiguous));
   if (grad_cost.numel() == 0) return grad_cost;
@@ -160,30 +194,8 @@ at::Tensor topk_soft_argmin_backward(const at::Tensor& grad_out_in, const at::Te
   const auto grad_out = grad_out_in.to(cost.scalar_type()).contiguous();
 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, cost.scalar_type(), kOp, [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* cost_ptr = cost.const_data_ptr<scalar_t>();
-    const scalar_t* grad_ptr = grad_out.const_data_ptr<scalar_t>();
-    scalar_t* grad_cost_ptr = grad_cost.mutable_data_ptr<scalar_t>();
-    at::parallel_for(0, B * H, grain_rows(W * D), [&](int64_t begin, int64_t end) {
-      std::vector<acc_t> values(W * k), probs(k), scratch(4 * W);
-      std::vector<int64_t> bins(W * k), counts(W);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t b = row / H, y = row % H;
-        const int64_t row_offset = (b * D * H + y) * W;
-        select_row<scalar_t, acc_t>(cost_ptr + row_offset, D, H * W, W, k, values.data(), bins.data(),
-                                    counts.data(), scratch.data());
-        for (int64_t x = 0; x < W; ++x) {
-          const int64_t* pixel_bins = bins.data() + x * k;
-          const acc_t out = soft_argmin<acc_t>(values.data() + x * k, pixel_bins, k, probs.data());
-          const acc_t grad = static_cast<acc_t>(grad_ptr[row * W + x]);
-          // d out / d cost[i_j] = p_j (i_j - out); each pixel owns its own bins, so no races.
-          for (int64_t j = 0; j < k; ++j) {
-            grad_cost_ptr[row_offset + pixel_bins[j] * H * W + x] =
-                static_cast<scalar_t>(grad * probs[j] * (static_cast<acc_t>(pixel_bins[j]) - out));
-          }
-        }
-      }
-    });
+    topk_soft_argmin_backward_impl<scalar_t>(grad_out.const_data_ptr<scalar_t>(), cost.const_data_ptr<scalar_t>(),
+                                             {B, D, H, W}, k, grad_cost.mutable_data_ptr<scalar_t>());
   });
   return grad_cost;
 }
