@@ -18,7 +18,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "correlation_volumes";
-constexpr const char* kBackwardOp = "correlation_volumes_backward";
+constexpr const char* kBackwardOp = "_correlation_volumes_backward";
 constexpr double kNormEps = 1e-5;  // the published model's v / (||v|| + 1e-5)
 
 void check_arguments(const at::Tensor& left, const at::Tensor& right, int64_t max_disp) {

@@ -18,7 +18,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "forward_warp";
-constexpr const char* kBackwardOp = "forward_warp_backward";
+constexpr const char* kBackwardOp = "_forward_warp_backward";
 
 struct WarpMode {
   bool to_left;  // source x lands at x + d (disp is the right view's), else at x - d

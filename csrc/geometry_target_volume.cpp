@@ -18,7 +18,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "geometry_target_volume";
-constexpr const char* kBackwardOp = "geometry_target_volume_backward";
+constexpr const char* kBackwardOp = "_geometry_target_volume_backward";
 
 // Columns x in [first, last) read target column x + offset (offset = -d for "left", +d for "right").
 struct Shift {

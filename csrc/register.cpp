@@ -1,6 +1,8 @@
 // Operator schemas and CPU implementations of the ltnet library, plus the Python module stub.
 // Autograd and fake (meta) kernels are registered from Python, next to each op's wrapper:
 // ltnet/ops/<op>.py (torch.library.register_autograd and register_fake).
+// The backward ops are private (leading underscore, as torchvision's _roi_align_backward): autograd
+// calls them; they are not part of the public API.
 #include <Python.h>
 #include <torch/library.h>
 
@@ -39,31 +41,33 @@ void check_rank(const char* op, const char* name, const at::Tensor& t, int64_t r
 TORCH_LIBRARY(ltnet, m) {
   m.def("correlation_volumes(Tensor feat_left, Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
   m.def(
-      "correlation_volumes_backward(Tensor grad_left, Tensor grad_right, Tensor feat_left, "
+      "_correlation_volumes_backward(Tensor grad_left, Tensor grad_right, Tensor feat_left, "
       "Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
   m.def("geometry_target_volume(Tensor attn, Tensor target, str side) -> Tensor");
   m.def(
-      "geometry_target_volume_backward(Tensor grad_out, Tensor attn, Tensor target, str side) "
+      "_geometry_target_volume_backward(Tensor grad_out, Tensor attn, Tensor target, str side) "
       "-> (Tensor, Tensor)");
   m.def("topk_soft_argmin(Tensor cost, int k) -> Tensor");
-  m.def("topk_soft_argmin_backward(Tensor grad_out, Tensor cost, int k) -> Tensor");
+  m.def("_topk_soft_argmin_backward(Tensor grad_out, Tensor cost, int k) -> Tensor");
   m.def("forward_warp(Tensor disp, str to, str rounding) -> (Tensor, Tensor)");
-  m.def("forward_warp_backward(Tensor grad_warped, Tensor disp, str to, str rounding) -> Tensor");
+  m.def("_forward_warp_backward(Tensor grad_warped, Tensor disp, str to, str rounding) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(ltnet, CPU, m) {
   m.impl("correlation_volumes", &ltnet::correlation_volumes);
-  m.impl("correlation_volumes_backward", &ltnet::correlation_volumes_backward);
+  m.impl("_correlation_volumes_backward", &ltnet::correlation_volumes_backward);
   m.impl("geometry_target_volume", &ltnet::geometry_target_volume);
-  m.impl("geometry_target_volume_backward", &ltnet::geometry_target_volume_backward);
+  m.impl("_geometry_target_volume_backward", &ltnet::geometry_target_volume_backward);
   m.impl("topk_soft_argmin", &ltnet::topk_soft_argmin);
-  m.impl("topk_soft_argmin_backward", &ltnet::topk_soft_argmin_backward);
+  m.impl("_topk_soft_argmin_backward", &ltnet::topk_soft_argmin_backward);
   m.impl("forward_warp", &ltnet::forward_warp);
-  m.impl("forward_warp_backward", &ltnet::forward_warp_backward);
+  m.impl("_forward_warp_backward", &ltnet::forward_warp_backward);
 }
 
 // `import ltnet._C` loads this library, which runs the registrations above; the module itself is empty.
 extern "C" PyObject* PyInit__C(void) {
-  static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
+  // Every field spelled out (no methods, slots or state), which also keeps -Wextra quiet.
+  static struct PyModuleDef module = {
+      PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr, nullptr, nullptr, nullptr, nullptr};
   return PyModule_Create(&module);
 }

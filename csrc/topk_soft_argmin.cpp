@@ -14,7 +14,7 @@ namespace ltnet {
 namespace {
 
 constexpr const char* kOp = "topk_soft_argmin";
-constexpr const char* kBackwardOp = "topk_soft_argmin_backward";
+constexpr const char* kBackwardOp = "_topk_soft_argmin_backward";
 
 // NaN ranks above every number (as torch.argmax does), and the first of equals stays ahead:
 // scanning bins in order and inserting only on "strictly greater" keeps the lower index first.

@@ -51,15 +51,15 @@ AOT_SAMPLES = ("noncontiguous", "channels_last", "empty_batch")
 SCHEMAS = {
     "correlation_volumes": "ltnet::correlation_volumes(Tensor feat_left, Tensor feat_right, int max_disp) "
     "-> (Tensor, Tensor)",
-    "correlation_volumes_backward": "ltnet::correlation_volumes_backward(Tensor grad_left, Tensor grad_right, "
+    "_correlation_volumes_backward": "ltnet::_correlation_volumes_backward(Tensor grad_left, Tensor grad_right, "
     "Tensor feat_left, Tensor feat_right, int max_disp) -> (Tensor, Tensor)",
     "geometry_target_volume": "ltnet::geometry_target_volume(Tensor attn, Tensor target, str side) -> Tensor",
-    "geometry_target_volume_backward": "ltnet::geometry_target_volume_backward(Tensor grad_out, Tensor attn, "
+    "_geometry_target_volume_backward": "ltnet::_geometry_target_volume_backward(Tensor grad_out, Tensor attn, "
     "Tensor target, str side) -> (Tensor, Tensor)",
     "topk_soft_argmin": "ltnet::topk_soft_argmin(Tensor cost, int k) -> Tensor",
-    "topk_soft_argmin_backward": "ltnet::topk_soft_argmin_backward(Tensor grad_out, Tensor cost, int k) -> Tensor",
+    "_topk_soft_argmin_backward": "ltnet::_topk_soft_argmin_backward(Tensor grad_out, Tensor cost, int k) -> Tensor",
     "forward_warp": "ltnet::forward_warp(Tensor disp, str to, str rounding) -> (Tensor, Tensor)",
-    "forward_warp_backward": "ltnet::forward_warp_backward(Tensor grad_warped, Tensor disp, str to, str rounding) "
+    "_forward_warp_backward": "ltnet::_forward_warp_backward(Tensor grad_warped, Tensor disp, str to, str rounding) "
     "-> Tensor",
 }
 
@@ -100,6 +100,12 @@ class TestRegistration:
     def test_schema_is_registered_as_designed(self, name):
         assert str(getattr(torch.ops.ltnet, name).default._schema) == SCHEMAS[name]
 
+    @pytest.mark.parametrize("op", OPS)
+    def test_backward_op_is_private(self, op):
+        # as torchvision's _roi_align_backward: autograd calls it, users do not
+        assert hasattr(torch.ops.ltnet, f"_{op}_backward")
+        assert not hasattr(torch.ops.ltnet, f"{op}_backward")
+
     def test_public_api_lists_the_four_ops(self):
         assert set(OPS) <= set(ltnet.ops.__all__)
         assert all(callable(getattr(ltnet.ops, op)) for op in OPS)
@@ -132,7 +138,7 @@ class TestOpcheck:
         # The backward ops have no autograd of their own, and the forward opcheck's AOT test already
         # traces them through the registered autograd; schema and fake kernel are what is left.
         args = dict(OP_MODULES[op].backward_sample_inputs())[name]
-        backward = getattr(torch.ops.ltnet, f"{op}_backward").default
+        backward = getattr(torch.ops.ltnet, f"_{op}_backward").default
         torch.library.opcheck(backward, args, test_utils=BACKWARD_OPCHECK_UTILS)
 
 
@@ -225,7 +231,7 @@ CRASH_SCRIPT = textwrap.dedent(
         calls = [
             ("wrapper", module.FORWARD, module.BAD_INPUTS),
             ("torch.ops", getattr(torch.ops.ltnet, op), module.BAD_INPUTS),
-            ("backward", getattr(torch.ops.ltnet, op + "_backward"), module.BACKWARD_BAD_INPUTS),
+            ("backward", getattr(torch.ops.ltnet, "_" + op + "_backward"), module.BACKWARD_BAD_INPUTS),
         ]
         for via, call, cases in calls:
             for case_id, make_args, error, message in cases:

@@ -63,7 +63,7 @@ def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = 
 
 
 def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet.correlation_volumes_backward) for every sample input."""
+    """(name, args of torch.ops.ltnet._correlation_volumes_backward) for every sample input."""
     generator = torch.Generator().manual_seed(1)
     cases = []
     for name, (left, right, max_disp) in sample_inputs(dtype):
@@ -124,13 +124,13 @@ BAD_INPUTS = [
 BACKWARD_BAD_INPUTS = [
     ("grad_left_wrong_shape",
      lambda: (_float(1, 1, 2, 3, 7), _float(1, 1, 2, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
+     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
     ("grad_right_wrong_max_disp",
      lambda: (_float(1, 1, 2, 3, 8), _float(1, 1, 3, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
+     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
     ("grad_rank_4",
      lambda: (_float(1, 2, 3, 8), _float(1, 2, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("correlation_volumes_backward: grad_left and grad_right must be")),
+     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be")),
     ("max_disp_above_width",
      lambda: (_float(1, 1, 9, 3, 8), _float(1, 1, 9, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 9),
      ValueError, re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9")),
@@ -313,4 +313,4 @@ class TestCorrelationVolumes:
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
         with pytest.raises(error, match=message):
-            torch.ops.ltnet.correlation_volumes_backward(*make_args())
+            torch.ops.ltnet._correlation_volumes_backward(*make_args())

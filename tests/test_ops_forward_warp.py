@@ -75,7 +75,7 @@ def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = 
 
 
 def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet.forward_warp_backward) for every sample input."""
+    """(name, args of torch.ops.ltnet._forward_warp_backward) for every sample input."""
     generator = torch.Generator().manual_seed(1)
     cases = []
     for name, (disp, to, rounding) in sample_inputs(dtype):
@@ -118,9 +118,9 @@ BAD_INPUTS = [
 
 BACKWARD_BAD_INPUTS = [
     ("grad_warped_wrong_width", lambda: (_ones(1, 1, 3, 5), _ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
+     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
     ("grad_warped_rank_3", lambda: (_ones(1, 3, 4), _ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 3, 4)")),
+     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 3, 4)")),
     ("unknown_to", lambda: (_ones(1, 1, 3, 4), _ones(1, 1, 3, 4), "up", "nearest"), ValueError,
      re.escape('forward_warp: to must be "left" or "right", got "up"')),
 ]
@@ -338,7 +338,7 @@ class TestForwardWarp:
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
         with pytest.raises(error, match=message):
-            torch.ops.ltnet.forward_warp_backward(*make_args())
+            torch.ops.ltnet._forward_warp_backward(*make_args())
 
 
 def _winner(row: list[float], t: int, to: str, rounding: str) -> int:

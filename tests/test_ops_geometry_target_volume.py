@@ -61,7 +61,7 @@ def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = 
 
 
 def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet.geometry_target_volume_backward) for every sample input."""
+    """(name, args of torch.ops.ltnet._geometry_target_volume_backward) for every sample input."""
     generator = torch.Generator().manual_seed(1)
     cases = []
     for name, (attn, target, side) in sample_inputs(dtype):
@@ -116,9 +116,9 @@ BAD_INPUTS = [
 
 BACKWARD_BAD_INPUTS = [
     ("grad_out_wrong_shape", lambda: (_ones(1, 3, 3, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "left"),
-     ValueError, re.escape("geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 3, 2, 6)")),
+     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 3, 2, 6)")),
     ("grad_out_rank_4", lambda: (_ones(1, 3, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "right"),
-     ValueError, re.escape("geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 2, 6)")),
+     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 2, 6)")),
     ("unknown_side", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "up"),
      ValueError, re.escape('geometry_target_volume: side must be "left" or "right", got "up"')),
 ]
@@ -247,4 +247,4 @@ class TestGeometryTargetVolume:
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
         with pytest.raises(error, match=message):
-            torch.ops.ltnet.geometry_target_volume_backward(*make_args())
+            torch.ops.ltnet._geometry_target_volume_backward(*make_args())

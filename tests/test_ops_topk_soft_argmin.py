@@ -54,7 +54,7 @@ def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = 
 
 
 def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet.topk_soft_argmin_backward) for every sample input."""
+    """(name, args of torch.ops.ltnet._topk_soft_argmin_backward) for every sample input."""
     generator = torch.Generator().manual_seed(1)
     cases = []
     for name, (cost, k) in sample_inputs(dtype):
@@ -100,11 +100,11 @@ BAD_INPUTS = [
 
 BACKWARD_BAD_INPUTS = [
     ("grad_out_wrong_channels", lambda: (_ones(1, 2, 3, 4), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 2, 3, 4)")),
+     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 2, 3, 4)")),
     ("grad_out_wrong_width", lambda: (_ones(1, 1, 3, 5), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
+     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
     ("grad_out_rank_3", lambda: (_ones(1, 3, 4), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 3, 4)")),
+     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 3, 4)")),
     ("k_exceeds_disparities", lambda: (_ones(1, 1, 3, 4), _ones(1, 6, 3, 4), 7), ValueError,
      re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7")),
 ]
@@ -273,5 +273,5 @@ class TestTopkSoftArgmin:
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
         with pytest.raises(error, match=message):
-            torch.ops.ltnet.topk_soft_argmin_backward(*make_args())
+            torch.ops.ltnet._topk_soft_argmin_backward(*make_args())
 

@@ -49,7 +49,7 @@ def _fake(feat_left, feat_right, max_disp):
     return feat_left.new_empty(shape), feat_left.new_empty(shape)
 
 
-@torch.library.register_fake("ltnet::correlation_volumes_backward")
+@torch.library.register_fake("ltnet::_correlation_volumes_backward")
 def _fake_backward(grad_left, grad_right, feat_left, feat_right, max_disp):
     return torch.empty_like(feat_left, memory_format=torch.contiguous_format), torch.empty_like(
         feat_right, memory_format=torch.contiguous_format
@@ -64,7 +64,7 @@ def _setup_context(ctx, inputs, output):
 
 def _backward(ctx, grad_left, grad_right):
     feat_left, feat_right = ctx.saved_tensors
-    grad_feat_left, grad_feat_right = torch.ops.ltnet.correlation_volumes_backward(
+    grad_feat_left, grad_feat_right = torch.ops.ltnet._correlation_volumes_backward(
         grad_left, grad_right, feat_left, feat_right, ctx.max_disp
     )
     return grad_feat_left, grad_feat_right, None

@@ -50,7 +50,7 @@ def _fake(disp, to, rounding):
     )
 
 
-@torch.library.register_fake("ltnet::forward_warp_backward")
+@torch.library.register_fake("ltnet::_forward_warp_backward")
 def _fake_backward(grad_warped, disp, to, rounding):
     return torch.empty_like(disp, memory_format=torch.contiguous_format)
 
@@ -64,7 +64,7 @@ def _setup_context(ctx, inputs, output):
 
 def _backward(ctx, grad_warped, grad_valid):
     (disp,) = ctx.saved_tensors
-    return torch.ops.ltnet.forward_warp_backward(grad_warped, disp, ctx.to, ctx.rounding), None, None
+    return torch.ops.ltnet._forward_warp_backward(grad_warped, disp, ctx.to, ctx.rounding), None, None
 
 
 torch.library.register_autograd("ltnet::forward_warp", _backward, setup_context=_setup_context)

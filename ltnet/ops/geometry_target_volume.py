@@ -42,7 +42,7 @@ def _fake(attn, target, side):
     return torch.empty_like(attn, memory_format=torch.contiguous_format)
 
 
-@torch.library.register_fake("ltnet::geometry_target_volume_backward")
+@torch.library.register_fake("ltnet::_geometry_target_volume_backward")
 def _fake_backward(grad_out, attn, target, side):
     return torch.empty_like(attn, memory_format=torch.contiguous_format), torch.empty_like(
         target, memory_format=torch.contiguous_format
@@ -57,7 +57,7 @@ def _setup_context(ctx, inputs, output):
 
 def _backward(ctx, grad_out):
     attn, target = ctx.saved_tensors
-    grad_attn, grad_target = torch.ops.ltnet.geometry_target_volume_backward(grad_out, attn, target, ctx.side)
+    grad_attn, grad_target = torch.ops.ltnet._geometry_target_volume_backward(grad_out, attn, target, ctx.side)
     return grad_attn, grad_target, None
 
 

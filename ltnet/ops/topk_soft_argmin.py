@@ -42,7 +42,7 @@ def _fake(cost, k):
     return cost.new_empty((B, 1, H, W))
 
 
-@torch.library.register_fake("ltnet::topk_soft_argmin_backward")
+@torch.library.register_fake("ltnet::_topk_soft_argmin_backward")
 def _fake_backward(grad_out, cost, k):
     return torch.empty_like(cost, memory_format=torch.contiguous_format)
 
@@ -55,7 +55,7 @@ def _setup_context(ctx, inputs, output):
 
 def _backward(ctx, grad_out):
     (cost,) = ctx.saved_tensors
-    return torch.ops.ltnet.topk_soft_argmin_backward(grad_out, cost, ctx.k), None
+    return torch.ops.ltnet._topk_soft_argmin_backward(grad_out, cost, ctx.k), None
 
 
 torch.library.register_autograd("ltnet::topk_soft_argmin", _backward, setup_context=_setup_context)
