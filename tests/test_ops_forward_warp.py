@@ -114,6 +114,9 @@ BAD_INPUTS = [
      re.escape('forward_warp: rounding must be "nearest" or "floor", got "round"')),
     ("empty_rounding", lambda: (_ones(1, 1, 3, 4), "left", ""), ValueError,
      re.escape('forward_warp: rounding must be "nearest" or "floor", got ""')),
+    # zero strides: refused before anything is allocated or read
+    ("disp_wider_than_2_32_minus_1", lambda: (_ones(1, 1, 1, 1).expand(1, 1, 2, 2**32), "left", "nearest"), ValueError,
+     re.escape("forward_warp: disp must be at most 4294967295 columns wide (W), got (1, 1, 2, 4294967296)")),
 ]
 
 BACKWARD_BAD_INPUTS = [
@@ -309,6 +312,14 @@ class TestForwardWarp:
         (grad,) = torch.autograd.grad(warped, disp, upstream)
         # x=2 (d=2) wins column 0 over x=0 (d=0); x=1 -> 1, x=3 -> 3
         assert grad.flatten().tolist() == [0.0, 2.0, 1.0, 8.0]
+
+    @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+    def test_a_winning_negative_zero_keeps_its_sign(self, impl, any_dtype):
+        # warped copies the winner's value bit for bit: -0.0 stays -0.0 (torch.equal would not see it)
+        disp = torch.tensor([-0.0, 1.0, -0.0, 0.0], dtype=any_dtype).view(1, 1, 1, 4)
+        warped, valid = impl(disp, "right")
+        assert warped.flatten().tolist() == [1.0, 0.0, 0.0, 0.0] and valid.flatten().tolist() == [1.0, 0.0, 1.0, 1.0]
+        assert torch.signbit(warped).flatten().tolist() == [False, False, True, False]
 
     def test_valid_has_no_gradient(self):
         disp = torch.tensor([0.0, 1.0, 1.0, 0.0]).view(1, 1, 1, 4).requires_grad_()

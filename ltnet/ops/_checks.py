@@ -11,6 +11,8 @@ import torch
 FLOATING_DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 WARP_TARGETS = ("left", "right")
 WARP_ROUNDINGS = ("nearest", "floor")
+# The warp kernel keys each source by ~x in 32 bits, so a row may hold at most 2^32 - 1 columns.
+WARP_MAX_WIDTH = 2**32 - 1
 SIDES = ("left", "right")
 
 
@@ -85,5 +87,7 @@ def forward_warp(disp, to, rounding) -> None:
     tensor(op, "disp", disp, 4, "(B, 1, H, W)")
     if disp.shape[1] != 1:
         raise ValueError(f"{op}: disp must be (B, 1, H, W), got {shape_string(disp)}")
+    if disp.shape[3] > WARP_MAX_WIDTH:
+        raise ValueError(f"{op}: disp must be at most {WARP_MAX_WIDTH} columns wide (W), got {shape_string(disp)}")
     choice(op, "to", to, WARP_TARGETS)
     choice(op, "rounding", rounding, WARP_ROUNDINGS)

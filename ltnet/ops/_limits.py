@@ -197,7 +197,8 @@ def topk_soft_argmin_bytes(cost: torch.Tensor, k: int, row_buffers: bool = True)
 
 
 def forward_warp_bytes(disp: torch.Tensor, to: str, rounding: str, row_buffers: bool = True) -> int:
-    """2 B H W s (warped, valid) + a copy of strided disp (B H W s) + tasks x (W + 1) (a + 8)."""
+    """2 B H W s (warped, valid) + a copy of strided disp (B H W s) + tasks x (8 W + 2 a (2 W + 1)):
+    per source a target column (int64) and a key of 2 a bytes, per target column (and a spare) a key."""
     B, _, H, W = disp.shape
     s, a = _sizes(disp)
     outputs = 2 * B * H * W * s
@@ -205,5 +206,6 @@ def forward_warp_bytes(disp: torch.Tensor, to: str, rounding: str, row_buffers: 
         return outputs
     total = outputs + _copy_bytes(disp)
     if row_buffers:
-        total += _tasks(B * H) * (W + 1) * (a + INT64_BYTES)
+        key = 2 * a  # 64-bit keys for float32 and bfloat16, 128-bit for float64
+        total += _tasks(B * H) * (INT64_BYTES * W + key * (2 * W + 1))
     return total
