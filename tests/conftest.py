@@ -1,4 +1,5 @@
-"""Shared fixtures for the ltnet test suite: the shared data folder, dtypes and their tolerances."""
+"""Shared fixtures for the ltnet test suite: the shared data folder, dtypes and their tolerances
+(the dtypes and tolerances themselves live in op_cases.py, with the operator test cases)."""
 
 from __future__ import annotations
 
@@ -8,23 +9,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from op_cases import DTYPES, FULL_PRECISION_DTYPES, TOLERANCES, dtype_id
+
 SHARED_ENV = "LTNET_SHARED"
-
-# Dtypes every op accepts (DESIGN.md section 2); float64 is the gradcheck dtype.
-FULL_PRECISION_DTYPES = (torch.float32, torch.float64)
-ALL_DTYPES = (torch.float32, torch.float64, torch.bfloat16)
-
-# assert_close tolerances per dtype for results computed in a different order than the expectation.
-TOLERANCES = {
-    torch.float32: {"rtol": 1.3e-6, "atol": 1e-5},
-    torch.float64: {"rtol": 1e-12, "atol": 1e-12},
-    # bfloat16 keeps 8 significant bits: one rounding step is 2^-8 relative.
-    torch.bfloat16: {"rtol": 1.6e-2, "atol": 1e-2},
-}
-
-
-def _dtype_id(dtype: torch.dtype) -> str:
-    return str(dtype).removeprefix("torch.")
 
 
 @pytest.fixture(scope="session")
@@ -37,13 +24,13 @@ def shared_dir() -> Path:
     return path
 
 
-@pytest.fixture(params=FULL_PRECISION_DTYPES, ids=_dtype_id)
+@pytest.fixture(params=FULL_PRECISION_DTYPES, ids=dtype_id)
 def dtype(request) -> torch.dtype:
     """float32 and float64: the dtypes results are compared in to float error."""
     return request.param
 
 
-@pytest.fixture(params=ALL_DTYPES, ids=_dtype_id)
+@pytest.fixture(params=DTYPES, ids=dtype_id)
 def any_dtype(request) -> torch.dtype:
     """Every accepted dtype, bfloat16 included."""
     return request.param

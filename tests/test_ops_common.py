@@ -1,7 +1,7 @@
 """Claims shared by the four operators: opcheck, torch.compile, thread counts, crash safety, build facts.
 
-The per-op inputs come from the op test modules (their sample_inputs(), BAD_INPUTS, thread_inputs()),
-so every op is checked with the same cases its own tests use.
+The per-op inputs come from op_cases (each op's sample_inputs, bad_inputs, thread_inputs), the same
+cases the op's own tests use.
 """
 
 from __future__ import annotations
@@ -22,25 +22,9 @@ import ltnet
 import ltnet._extension
 import ltnet.ops
 
+from op_cases import CASES, OPS, extreme_inputs, outputs_of, run_with_gradients
+
 TESTS_DIR = Path(__file__).resolve().parent
-if str(TESTS_DIR) not in sys.path:  # pytest's default import mode puts it there already
-    sys.path.insert(0, str(TESTS_DIR))
-
-import test_ops_correlation_volumes  # noqa: E402
-import test_ops_forward_warp  # noqa: E402
-import test_ops_geometry_target_volume  # noqa: E402
-import test_ops_topk_soft_argmin  # noqa: E402
-
-OP_MODULES = {
-    module.OP: module
-    for module in (
-        test_ops_correlation_volumes,
-        test_ops_geometry_target_volume,
-        test_ops_topk_soft_argmin,
-        test_ops_forward_warp,
-    )
-}
-OPS = list(OP_MODULES)
 SUBPROCESS_TIMEOUT_S = 180
 FORWARD_OPCHECK_UTILS = ("test_schema", "test_autograd_registration", "test_faketensor")
 BACKWARD_OPCHECK_UTILS = ("test_schema", "test_faketensor")
@@ -67,8 +51,8 @@ SCHEMAS = {
 def _forward_samples(only: tuple[str, ...] | None = None) -> list:
     return [
         pytest.param(op, name, id=f"{op}-{name}")
-        for op, m in OP_MODULES.items()
-        for index, (name, _) in enumerate(m.sample_inputs())
+        for op, cases in CASES.items()
+        for index, (name, _) in enumerate(cases.sample_inputs())
         if only is None or index == 0 or name in only
     ]
 
@@ -76,23 +60,9 @@ def _forward_samples(only: tuple[str, ...] | None = None) -> list:
 def _backward_samples() -> list:
     return [
         pytest.param(op, name, id=f"{op}_backward-{name}")
-        for op, m in OP_MODULES.items()
-        for name, _ in m.backward_sample_inputs()
+        for op, cases in CASES.items()
+        for name, _ in cases.backward_sample_inputs()
     ]
-
-
-def _outputs(result) -> tuple[torch.Tensor, ...]:
-    return result if isinstance(result, tuple) else (result,)
-
-
-def _run_with_gradients(op: str, args: tuple) -> tuple[torch.Tensor, ...]:
-    """The op's outputs followed by the gradients of its differentiable inputs (seeded upstream grads)."""
-    outputs = _outputs(OP_MODULES[op].FORWARD(*args))
-    inputs = [a for a in args if isinstance(a, torch.Tensor) and a.requires_grad]
-    differentiable = [o for o in outputs if o.requires_grad]
-    generator = torch.Generator().manual_seed(0)
-    upstream = [torch.randn(o.shape, generator=generator, dtype=o.dtype) for o in differentiable]
-    return outputs + torch.autograd.grad(differentiable, inputs, upstream)
 
 
 class TestRegistration:
@@ -113,10 +83,10 @@ class TestRegistration:
     @pytest.mark.parametrize("op", OPS)
     def test_runs_the_reference_on_a_non_cpu_device(self, op):
         # "meta" stands in for a GPU: the wrapper must not send it to the CPU kernel
-        args = OP_MODULES[op].sample(OP_MODULES[op].SAMPLE_NAMES[0], torch.float32)
+        args = CASES[op].sample(CASES[op].sample_names[0], torch.float32)
         on_meta = tuple(a.to("meta") if isinstance(a, torch.Tensor) else a for a in args)
-        expected = _outputs(OP_MODULES[op].FORWARD(*args))
-        got = _outputs(OP_MODULES[op].FORWARD(*on_meta))
+        expected = outputs_of(CASES[op].forward(*args))
+        got = outputs_of(CASES[op].forward(*on_meta))
         assert [g.device.type for g in got] == ["meta"] * len(expected)
         assert [g.shape for g in got] == [e.shape for e in expected]
 
@@ -124,22 +94,21 @@ class TestRegistration:
 class TestOpcheck:
     @pytest.mark.parametrize("op, name", _forward_samples())
     def test_forward_op_passes_opcheck(self, op, name):
-        args = OP_MODULES[op].sample(name, requires_grad=True)
-        torch.library.opcheck(getattr(torch.ops.ltnet, op).default, args, test_utils=FORWARD_OPCHECK_UTILS)
+        args = CASES[op].sample(name, requires_grad=True)
+        torch.library.opcheck(CASES[op].native.default, args, test_utils=FORWARD_OPCHECK_UTILS)
 
     @pytest.mark.parametrize("op, name", _forward_samples(AOT_SAMPLES))
     def test_forward_op_passes_opcheck_aot_dispatch(self, op, name):
         # forward and backward traced by AOT autograd with dynamic shapes (the costly part of opcheck)
-        args = OP_MODULES[op].sample(name, requires_grad=True)
-        torch.library.opcheck(getattr(torch.ops.ltnet, op).default, args, test_utils="test_aot_dispatch_dynamic")
+        args = CASES[op].sample(name, requires_grad=True)
+        torch.library.opcheck(CASES[op].native.default, args, test_utils="test_aot_dispatch_dynamic")
 
     @pytest.mark.parametrize("op, name", _backward_samples())
     def test_backward_op_passes_opcheck(self, op, name):
         # The backward ops have no autograd of their own, and the forward opcheck's AOT test already
         # traces them through the registered autograd; schema and fake kernel are what is left.
-        args = dict(OP_MODULES[op].backward_sample_inputs())[name]
-        backward = getattr(torch.ops.ltnet, f"_{op}_backward").default
-        torch.library.opcheck(backward, args, test_utils=BACKWARD_OPCHECK_UTILS)
+        args = dict(CASES[op].backward_sample_inputs())[name]
+        torch.library.opcheck(CASES[op].backward.default, args, test_utils=BACKWARD_OPCHECK_UTILS)
 
 
 def _pipeline(feat_left: torch.Tensor, feat_right: torch.Tensor, target: torch.Tensor):
@@ -197,7 +166,7 @@ class TestThreads:
     @pytest.mark.parametrize("op", OPS)
     def test_same_result_at_1_and_2_threads(self, op, restore_num_threads):
         def work():
-            return _run_with_gradients(op, OP_MODULES[op].thread_inputs())
+            return run_with_gradients(op, CASES[op].thread_inputs())
 
         threads_1, at_1 = _in_new_thread(1, work)
         threads_2, at_2 = _in_new_thread(2, work)
@@ -210,138 +179,67 @@ class TestThreads:
     @pytest.mark.parametrize("op", OPS)
     def test_same_result_in_the_main_thread_and_a_new_thread(self, op, restore_num_threads):
         torch.set_num_threads(2)
-        here = _run_with_gradients(op, OP_MODULES[op].thread_inputs())
-        _, there = _in_new_thread(2, lambda: _run_with_gradients(op, OP_MODULES[op].thread_inputs()))
+        here = run_with_gradients(op, CASES[op].thread_inputs())
+        _, there = _in_new_thread(2, lambda: run_with_gradients(op, CASES[op].thread_inputs()))
         assert all(torch.equal(a, b) for a, b in zip(here, there))
 
 
 # Runs every bad input through the wrapper, torch.ops.ltnet.* and the backward op, then valid but
 # extreme inputs forward and backward; prints one line per op so a crash shows where it happened.
+# It imports op_cases from its working directory, tests/ (python -c puts the working directory first
+# on sys.path).
 CRASH_SCRIPT = textwrap.dedent(
     """
-    import math, sys
     import torch
-    sys.path.insert(0, {tests_dir!r})
     import ltnet.ops
-    import test_ops_common as common
+    import op_cases
 
     torch.set_num_threads(2)
     problems = []
-    for op, module in common.OP_MODULES.items():
+    for op, cases in op_cases.CASES.items():
         calls = [
-            ("wrapper", module.FORWARD, module.BAD_INPUTS),
-            ("torch.ops", getattr(torch.ops.ltnet, op), module.BAD_INPUTS),
-            ("backward", getattr(torch.ops.ltnet, "_" + op + "_backward"), module.BACKWARD_BAD_INPUTS),
+            ("wrapper", cases.forward, cases.bad_inputs),
+            ("torch.ops", cases.native, cases.bad_inputs),
+            ("backward", cases.backward, cases.backward_bad_inputs),
         ]
-        for via, call, cases in calls:
-            for case_id, make_args, error, message in cases:
+        for via, call, bad_inputs in calls:
+            for case_id, make_args, error, message in bad_inputs:
                 try:
                     call(*make_args())
                 except error:
                     pass
                 else:
-                    problems.append(f"{{op}} via {{via}}: {{case_id}} did not raise")
-        for case_id, args in common.extreme_inputs(op):
-            common._run_with_gradients(op, args)
+                    problems.append(f"{op} via {via}: {case_id} did not raise")
+        for case_id, args in op_cases.extreme_inputs(op):
+            op_cases.run_with_gradients(op, args)
         print(op, "survived", flush=True)
     print("\\n".join(problems) if problems else "all raised", flush=True)
     """
 )
 
 
-def extreme_inputs(op: str) -> list[tuple[str, tuple]]:
-    """Valid but extreme arguments (non-finite and huge values, zero strides, empty and degenerate
-    sizes), as (id, args) with differentiable inputs requiring grad."""
-    g = torch.Generator().manual_seed(0)
-    nan, inf = float("nan"), float("inf")
-
-    def randn(*shape: int, dtype=torch.float32) -> torch.Tensor:
-        return torch.randn(shape, generator=g, dtype=dtype).requires_grad_()
-
-    def full(shape: tuple[int, ...], value: float) -> torch.Tensor:
-        return torch.full(shape, value).requires_grad_()
-
-    if op == "correlation_volumes":
-        huge = (torch.randn(1, 3, 2, 5, generator=g) * 1e30).requires_grad_()
-        nonfinite = torch.randn(1, 3, 2, 5, generator=g)
-        nonfinite[0, 0, 0, :2] = torch.tensor([nan, inf])
-        return [
-            ("huge_features", (huge, huge.detach().clone().requires_grad_(), 5)),
-            ("nonfinite_features", (nonfinite.requires_grad_(), randn(1, 3, 2, 5), 3)),
-            ("zero_features", (full((1, 3, 2, 5), 0.0), full((1, 3, 2, 5), 0.0), 2)),
-            ("expanded", (randn(1, 3, 1, 1).expand(2, 3, 4, 6), randn(2, 3, 4, 6), 6)),
-            ("no_channels", (full((1, 0, 2, 5), 0.0), full((1, 0, 2, 5), 0.0), 5)),
-            ("no_rows", (full((1, 3, 0, 5), 0.0), full((1, 3, 0, 5), 0.0), 5)),
-            ("width_1", (randn(3, 2, 1, 1, dtype=torch.float64), randn(3, 2, 1, 1, dtype=torch.float64), 1)),
-            ("bfloat16_max_disp_w",
-             (randn(1, 4, 2, 40, dtype=torch.bfloat16), randn(1, 4, 2, 40, dtype=torch.bfloat16), 40)),
-        ]
-    if op == "geometry_target_volume":
-        return [
-            ("far_more_bins_than_width_left", (randn(1, 2, 64, 2, 2), randn(1, 2, 2, 2), "left")),
-            ("far_more_bins_than_width_right", (randn(1, 2, 64, 2, 2), randn(1, 2, 2, 2), "right")),
-            ("nonfinite", (full((1, 1, 3, 1, 4), inf), full((1, 1, 1, 4), nan), "left")),
-            ("no_bins", (full((1, 2, 0, 2, 4), 0.0), full((1, 2, 2, 4), 0.0), "right")),
-            ("no_channels", (full((1, 0, 3, 2, 4), 0.0), full((1, 0, 2, 4), 0.0), "left")),
-            ("width_0", (full((1, 2, 3, 2, 0), 0.0), full((1, 2, 2, 0), 0.0), "left")),
-            ("expanded", (randn(1, 1, 1, 1, 1).expand(2, 3, 4, 2, 5), randn(1, 3, 1, 1).expand(2, 3, 2, 5), "right")),
-        ]
-    if op == "topk_soft_argmin":
-        special = torch.tensor([nan, inf, -inf, 1e38, -1e38, 0.0, nan, inf]).view(1, 8, 1, 1).repeat(1, 1, 2, 2)
-        return [
-            ("nonfinite_and_huge", (special.requires_grad_(), 8)),
-            ("all_minus_inf", (full((1, 4, 2, 2), -inf), 2)),
-            ("all_equal", (full((1, 9, 2, 2), 0.0), 5)),
-            ("k_equals_many_bins", (randn(1, 300, 1, 2), 300)),
-            ("no_rows", (full((2, 4, 0, 3), 0.0), 4)),
-            ("expanded", (randn(1, 5, 1, 1).expand(2, 5, 3, 4), 3)),
-        ]
-    if op == "forward_warp":
-        row64 = [1e300, -1e300, 2.0**63, -(2.0**63), 2.0**53 + 1, 5e-324, nan, inf, -inf, 3.5, 8.5, 0.0]
-        row32 = [3e38, -3e38, 2.0**31, 2.0**63, 1e-45, nan, inf, -inf, 3.5, 11.5, 12.0, 0.0]
-
-        def row(values: list[float], dtype) -> torch.Tensor:
-            return torch.tensor(values, dtype=dtype).view(1, 1, 1, 12).requires_grad_()
-
-        cases = [
-            (f"extreme_float64_{to}_{rounding}", (row(row64, torch.float64), to, rounding))
-            for to in ("left", "right")
-            for rounding in ("nearest", "floor")
-        ]
-        cases += [(f"extreme_float32_{to}", (row(row32, torch.float32), to, "nearest")) for to in ("left", "right")]
-        return cases + [
-            ("extreme_bfloat16", (row(row32, torch.bfloat16), "left", "floor")),
-            ("expanded", ((torch.rand(1, 1, 1, 7, generator=g) * 3).requires_grad_().expand(2, 1, 3, 7), "right",
-                          "nearest")),
-            ("no_rows", (full((2, 1, 0, 3), 0.0), "left", "nearest")),
-            ("width_0", (full((2, 1, 3, 0), 0.0), "right", "floor")),
-        ]
-    raise KeyError(op)
-
-
 class TestCrashSafety:
     def test_bad_and_extreme_inputs_do_not_crash_the_process(self):
         # in a subprocess, so that a segfault or an abort fails this test instead of killing pytest
-        script = CRASH_SCRIPT.format(tests_dir=str(TESTS_DIR))
         result = subprocess.run(
-            [sys.executable, "-c", script], capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S
+            [sys.executable, "-c", CRASH_SCRIPT], capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S,
+            cwd=TESTS_DIR,
         )
         survived = re.findall(r"^(\w+) survived$", result.stdout, flags=re.M)
         assert result.returncode == 0, (
             f"exit status {result.returncode} after {survived}\n"
             f"stdout:\n{result.stdout}\nstderr:\n{result.stderr[-3000:]}"
         )
-        assert survived == OPS
+        assert survived == list(OPS)
         assert result.stdout.strip().endswith("all raised"), result.stdout
 
     @pytest.mark.parametrize("op", OPS)
     def test_extreme_inputs_match_reference_where_defined(self, op):
         # the same extreme cases in-process: shapes and dtypes as the reference's; finite where the
         # reference is finite (the subprocess test above guarantees these calls do not crash)
-        module = OP_MODULES[op]
         for case_id, args in extreme_inputs(op):
-            got = _outputs(module.FORWARD(*args))
-            expected = _outputs(getattr(ltnet.ops.reference, op)(*args))
+            got = outputs_of(CASES[op].forward(*args))
+            expected = outputs_of(getattr(ltnet.ops.reference, op)(*args))
             for g_, e in zip(got, expected):
                 assert g_.shape == e.shape and g_.dtype == e.dtype, case_id
                 if op == "forward_warp":

@@ -20,9 +20,10 @@ import torch
 
 import ltnet.ops
 
+from op_cases import OPS, outputs_of
+
 PYTHON_THREADS = 8
 CALLS_PER_THREAD = 4
-OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
 
 
 def _inputs(op: str, seed: int, scale: int = 1) -> tuple:
@@ -43,20 +44,12 @@ def _inputs(op: str, seed: int, scale: int = 1) -> tuple:
 def _run(op: str, args: tuple) -> list[torch.Tensor]:
     """Outputs and input gradients of one forward + backward call."""
     leaves = tuple(a.detach().requires_grad_() if isinstance(a, torch.Tensor) else a for a in args)
-    outputs = getattr(ltnet.ops, op)(*leaves)
-    outputs = outputs if isinstance(outputs, tuple) else (outputs,)
+    outputs = outputs_of(getattr(ltnet.ops, op)(*leaves))
     differentiable = [o for o in outputs if o.requires_grad]
     weights = [torch.linspace(-1, 1, o.numel()).view(o.shape) for o in differentiable]
     inputs = [a for a in leaves if isinstance(a, torch.Tensor)]
     grads = torch.autograd.grad(differentiable, inputs, weights)
     return [o.detach() for o in outputs] + list(grads)
-
-
-@pytest.fixture
-def restore_num_threads():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 class TestPythonThreads:

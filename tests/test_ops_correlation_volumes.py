@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import re
 
 import pytest
 import torch
@@ -11,8 +10,15 @@ import torch
 import ltnet.ops
 from ltnet.ops import reference
 
-OP = "correlation_volumes"
-FORWARD = ltnet.ops.correlation_volumes
+import op_cases
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
+
+CASES = op_cases.CORRELATION_VOLUMES
+FORWARD = CASES.forward
+SAMPLE_NAMES = CASES.sample_names
+sample = CASES.sample
+BAD_INPUTS = CASES.bad_inputs
+BACKWARD_BAD_INPUTS = CASES.backward_bad_inputs
 # Written down from DESIGN.md, not imported from the code under test: n(v) = v / (||v||_2 + 1e-5).
 NORM_EPS = 1e-5
 ZERO_FEATURE_GRAD_RTOL = 1e-5
@@ -20,120 +26,6 @@ ZERO_FEATURE_GRAD_RTOL = 1e-5
 IMPLEMENTATIONS = [
     pytest.param(ltnet.ops.correlation_volumes, id="native"),
     pytest.param(reference.correlation_volumes, id="reference"),
-]
-
-
-def sample_inputs(dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> list[tuple[str, tuple]]:
-    """(name, (feat_left, feat_right, max_disp)) cases shared by correctness, gradient and opcheck tests."""
-    generator = torch.Generator().manual_seed(0)
-
-    def randn(*shape: int) -> torch.Tensor:
-        return torch.randn(shape, generator=generator, dtype=torch.float64).to(dtype)
-
-    samples = [
-        ("random", (randn(2, 3, 2, 7), randn(2, 3, 2, 7), 5)),
-        ("max_disp_equals_width", (randn(1, 3, 2, 5), randn(1, 3, 2, 5), 5)),
-        ("max_disp_1", (randn(1, 3, 2, 5), randn(1, 3, 2, 5), 1)),
-        ("width_1", (randn(1, 3, 2, 1), randn(1, 3, 2, 1), 1)),
-        ("single_channel", (randn(2, 1, 2, 6), randn(2, 1, 2, 6), 3)),
-        # a transposed left map and a right map that skips every other channel
-        ("noncontiguous", (randn(2, 3, 7, 3).transpose(2, 3), randn(2, 6, 3, 7)[:, ::2], 4)),
-        (
-            "channels_last",
-            (
-                randn(2, 4, 3, 6).to(memory_format=torch.channels_last),
-                randn(2, 4, 3, 6).to(memory_format=torch.channels_last),
-                3,
-            ),
-        ),
-        ("empty_batch", (randn(0, 4, 3, 6), randn(0, 4, 3, 6), 3)),
-    ]
-    return [(name, tuple(_leaf(a, requires_grad) for a in args)) for name, args in samples]
-
-
-def _leaf(value, requires_grad: bool):
-    return value.requires_grad_(requires_grad) if isinstance(value, torch.Tensor) else value
-
-
-SAMPLE_NAMES = [name for name, _ in sample_inputs()]
-
-
-def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> tuple:
-    return dict(sample_inputs(dtype, requires_grad))[name]
-
-
-def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet._correlation_volumes_backward) for every sample input."""
-    generator = torch.Generator().manual_seed(1)
-    cases = []
-    for name, (left, right, max_disp) in sample_inputs(dtype):
-        B, _, H, W = left.shape
-        grad_left, grad_right = (
-            torch.randn((B, 1, max_disp, H, W), generator=generator, dtype=torch.float64).to(dtype)
-            for _ in range(2)
-        )
-        cases.append((name, (grad_left, grad_right, left, right, max_disp)))
-    return cases
-
-
-def thread_inputs() -> tuple:
-    """Inputs big enough that at::parallel_for splits them over two threads."""
-    generator = torch.Generator().manual_seed(2)
-    left, right = (torch.randn(2, 8, 32, 32, generator=generator) for _ in range(2))
-    return left.requires_grad_(), right.requires_grad_(), 8
-
-
-def _float(*shape: int, dtype=torch.float32) -> torch.Tensor:
-    return torch.ones(shape, dtype=dtype)
-
-
-# (id, make_args, exception, message) for one wrong argument each; the wrapper and the C++ kernel
-# must both raise it (the C++ text uses "Float" where Python says "torch.float32", hence the regexes).
-BAD_INPUTS = [
-    ("feat_left_rank_3", lambda: (_float(4, 3, 8), _float(1, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_left must be (B, C, H, W), got (4, 3, 8)")),
-    ("feat_right_rank_5", lambda: (_float(1, 4, 3, 8), _float(1, 1, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must be (B, C, H, W), got (1, 1, 4, 3, 8)")),
-    ("mismatched_batch", lambda: (_float(1, 4, 3, 8), _float(2, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must have the shape of feat_left (1, 4, 3, 8), got (2, 4, 3, 8)")),
-    ("mismatched_channels", lambda: (_float(1, 4, 3, 8), _float(1, 5, 3, 8), 2), ValueError,
-     re.escape("feat_right must have the shape of feat_left")),
-    ("mismatched_width", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 7), 2), ValueError,
-     re.escape("feat_right must have the shape of feat_left")),
-    ("mismatched_dtype", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 8, dtype=torch.float64), 2), TypeError,
-     r"correlation_volumes: feat_right must have the dtype of feat_left \((torch\.float32|Float)\)"),
-    ("mismatched_device", lambda: (_float(1, 4, 3, 8), torch.ones(1, 4, 3, 8, device="meta"), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must be on the device of feat_left (cpu), got meta")),
-    ("integer_dtype", lambda: (torch.ones(1, 4, 3, 8, dtype=torch.int64),) * 2 + (2,), TypeError,
-     "correlation_volumes: feat_left must be float32, float64 or bfloat16, got"),
-    ("float16_dtype", lambda: (torch.ones(1, 4, 3, 8, dtype=torch.float16),) * 2 + (2,), TypeError,
-     "correlation_volumes: feat_left must be float32, float64 or bfloat16, got"),
-    ("max_disp_0", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 8), 0), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 0")),
-    ("max_disp_negative", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 8), -3), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got -3")),
-    ("max_disp_above_width", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 8), 9), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9")),
-    ("max_disp_huge", lambda: (_float(1, 4, 3, 8), _float(1, 4, 3, 8), 2**62), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got")),
-    ("width_0", lambda: (_float(1, 4, 3, 0), _float(1, 4, 3, 0), 1), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 0], got 1")),
-]
-
-# Calls of the backward op with gradients that do not fit (only reachable through torch.ops).
-BACKWARD_BAD_INPUTS = [
-    ("grad_left_wrong_shape",
-     lambda: (_float(1, 1, 2, 3, 7), _float(1, 1, 2, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
-    ("grad_right_wrong_max_disp",
-     lambda: (_float(1, 1, 2, 3, 8), _float(1, 1, 3, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
-    ("grad_rank_4",
-     lambda: (_float(1, 2, 3, 8), _float(1, 2, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be")),
-    ("max_disp_above_width",
-     lambda: (_float(1, 1, 9, 3, 8), _float(1, 1, 9, 3, 8), _float(1, 4, 3, 8), _float(1, 4, 3, 8), 9),
-     ValueError, re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9")),
 ]
 
 
@@ -199,7 +91,7 @@ class TestCorrelationVolumes:
     def test_matches_naive_loops_on_sample_inputs(self, name, impl):
         args = sample(name)
         for got, expected in zip(impl(*args), naive_correlation_volumes(*args)):
-            torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+            torch.testing.assert_close(got, expected, **NAIVE)
 
     @pytest.mark.parametrize("name", SAMPLE_NAMES)
     def test_bfloat16_matches_float32_result(self, name):
@@ -207,7 +99,7 @@ class TestCorrelationVolumes:
         as_float32 = [a.float() if isinstance(a, torch.Tensor) else a for a in args]
         for got, expected in zip(FORWARD(*args), FORWARD(*as_float32)):
             assert got.dtype == torch.bfloat16
-            torch.testing.assert_close(got.float(), expected, rtol=1.6e-2, atol=1e-2)
+            torch.testing.assert_close(got.float(), expected, **BFLOAT16_VS_FLOAT32)
 
     @pytest.mark.parametrize("case", LITERAL_TABLE, ids=[c[0] for c in LITERAL_TABLE])
     @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
@@ -303,11 +195,11 @@ class TestCorrelationVolumes:
     @pytest.mark.parametrize("max_disp", [2.0, "2", None, True])
     def test_raises_when_max_disp_is_not_an_int(self, max_disp):
         with pytest.raises(TypeError, match="correlation_volumes: max_disp must be an int"):
-            FORWARD(_float(1, 4, 3, 8), _float(1, 4, 3, 8), max_disp)
+            FORWARD(ones(1, 4, 3, 8), ones(1, 4, 3, 8), max_disp)
 
     def test_raises_when_a_feature_is_not_a_tensor(self):
         with pytest.raises(TypeError, match="correlation_volumes: feat_right must be a tensor"):
-            FORWARD(_float(1, 4, 3, 8), [[1.0]], 2)
+            FORWARD(ones(1, 4, 3, 8), [[1.0]], 2)
 
     @pytest.mark.parametrize("case", BACKWARD_BAD_INPUTS, ids=[c[0] for c in BACKWARD_BAD_INPUTS])
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):

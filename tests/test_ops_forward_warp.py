@@ -7,7 +7,6 @@ torch.equal, never a tolerance.
 from __future__ import annotations
 
 import math
-import re
 
 import pytest
 import torch
@@ -15,117 +14,20 @@ import torch
 import ltnet.ops
 from ltnet.ops import reference
 
-OP = "forward_warp"
-FORWARD = ltnet.ops.forward_warp
-NAN, INF = float("nan"), float("inf")
+import op_cases
+from op_cases import INF, NAN, ones
+
+CASES = op_cases.FORWARD_WARP
+FORWARD = CASES.forward
+SAMPLE_NAMES = CASES.sample_names
+sample = CASES.sample
+sample_inputs = CASES.sample_inputs
+BAD_INPUTS = CASES.bad_inputs
+BACKWARD_BAD_INPUTS = CASES.backward_bad_inputs
 
 IMPLEMENTATIONS = [
     pytest.param(ltnet.ops.forward_warp, id="native"),
     pytest.param(reference.forward_warp, id="reference"),
-]
-
-
-def _disparities(generator: torch.Generator, shape: tuple[int, ...], high: int, dtype: torch.dtype) -> torch.Tensor:
-    """Whole pixels in [0, high) plus a fraction kept away from the rounding boundaries (0 and 0.5),
-    so a gradcheck perturbation never moves a target and no two sources tie."""
-    whole = torch.randint(0, high, shape, generator=generator)
-    fraction = torch.tensor([0.2, 0.3, 0.7, 0.8], dtype=torch.float64)[torch.randint(0, 4, shape, generator=generator)]
-    return (whole + fraction).to(dtype)
-
-
-def sample_inputs(dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> list[tuple[str, tuple]]:
-    """(name, (disp, to, rounding)) cases shared by correctness, gradient and opcheck tests."""
-    generator = torch.Generator().manual_seed(0)
-
-    def disp(*shape: int, high: int = 5) -> torch.Tensor:
-        return _disparities(generator, shape, high, dtype)
-
-    invalid = disp(2, 1, 3, 8)
-    invalid[0, 0, 0, ::2] = NAN
-    invalid[0, 0, 1, 1::3] = INF
-    invalid[0, 0, 2, :3] = -INF
-    invalid[1, 0, 0, ::2] = -0.3
-    invalid[1, 0, 1, 1::2] = -2.7
-    invalid[1, 0, 2, :4] = torch.tensor([1e30, -1e30, 3e38, -3e38], dtype=torch.float64).to(dtype)
-    samples = [
-        ("to_left_nearest", (disp(2, 1, 3, 8), "left", "nearest")),
-        ("to_right_nearest", (disp(2, 1, 3, 8), "right", "nearest")),
-        ("to_left_floor", (disp(2, 1, 3, 8), "left", "floor")),
-        ("to_right_floor", (disp(2, 1, 3, 8), "right", "floor")),
-        ("nan_inf_negative_and_huge_to_right", (invalid, "right", "nearest")),
-        ("nan_inf_negative_and_huge_to_left", (invalid.clone(), "left", "floor")),
-        ("out_of_image", (disp(1, 1, 3, 6, high=18), "left", "nearest")),
-        ("width_1", (disp(2, 1, 3, 1, high=2), "right", "nearest")),
-        ("noncontiguous", (disp(2, 1, 8, 3).transpose(2, 3), "right", "nearest")),
-        ("channels_last", (disp(2, 1, 3, 8).to(memory_format=torch.channels_last), "left", "floor")),
-        ("empty_batch", (disp(0, 1, 3, 8), "left", "nearest")),
-    ]
-    return [(name, tuple(_leaf(a, requires_grad) for a in args)) for name, args in samples]
-
-
-def _leaf(value, requires_grad: bool):
-    return value.requires_grad_(requires_grad) if isinstance(value, torch.Tensor) else value
-
-
-SAMPLE_NAMES = [name for name, _ in sample_inputs()]
-
-
-def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> tuple:
-    return dict(sample_inputs(dtype, requires_grad))[name]
-
-
-def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet._forward_warp_backward) for every sample input."""
-    generator = torch.Generator().manual_seed(1)
-    cases = []
-    for name, (disp, to, rounding) in sample_inputs(dtype):
-        grad_warped = torch.randn(disp.shape, generator=generator, dtype=torch.float64).to(dtype)
-        cases.append((name, (grad_warped, disp, to, rounding)))
-    return cases
-
-
-def thread_inputs() -> tuple:
-    """Inputs big enough that at::parallel_for splits them over two threads."""
-    generator = torch.Generator().manual_seed(2)
-    return _disparities(generator, (2, 1, 256, 64), 32, torch.float32).requires_grad_(), "right", "nearest"
-
-
-def _ones(*shape: int, dtype=torch.float32) -> torch.Tensor:
-    return torch.ones(shape, dtype=dtype)
-
-
-# (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
-BAD_INPUTS = [
-    ("disp_rank_3", lambda: (_ones(1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 3, 4)")),
-    ("disp_rank_5", lambda: (_ones(1, 1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 1, 1, 3, 4)")),
-    ("disp_two_channels", lambda: (_ones(1, 2, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 2, 3, 4)")),
-    ("integer_dtype", lambda: (torch.ones(1, 1, 3, 4, dtype=torch.int64), "left", "nearest"), TypeError,
-     "forward_warp: disp must be float32, float64 or bfloat16, got"),
-    ("uint8_dtype", lambda: (torch.ones(1, 1, 3, 4, dtype=torch.uint8), "right", "floor"), TypeError,
-     "forward_warp: disp must be float32, float64 or bfloat16, got"),
-    ("unknown_to", lambda: (_ones(1, 1, 3, 4), "up", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "up"')),
-    ("to_is_case_sensitive", lambda: (_ones(1, 1, 3, 4), "Right", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "Right"')),
-    ("unknown_rounding", lambda: (_ones(1, 1, 3, 4), "left", "round"), ValueError,
-     re.escape('forward_warp: rounding must be "nearest" or "floor", got "round"')),
-    ("empty_rounding", lambda: (_ones(1, 1, 3, 4), "left", ""), ValueError,
-     re.escape('forward_warp: rounding must be "nearest" or "floor", got ""')),
-    # zero strides: refused before anything is allocated or read
-    ("disp_wider_than_2_32_minus_1", lambda: (_ones(1, 1, 1, 1).expand(1, 1, 2, 2**32), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be at most 4294967295 columns wide (W), got (1, 1, 2, 4294967296)")),
-]
-
-BACKWARD_BAD_INPUTS = [
-    ("grad_warped_wrong_width", lambda: (_ones(1, 1, 3, 5), _ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
-    ("grad_warped_rank_3", lambda: (_ones(1, 3, 4), _ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 3, 4)")),
-    ("unknown_to", lambda: (_ones(1, 1, 3, 4), _ones(1, 1, 3, 4), "up", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "up"')),
 ]
 
 
@@ -339,7 +241,7 @@ class TestForwardWarp:
     @pytest.mark.parametrize("to", [None, 1, "both"])
     def test_raises_when_to_is_not_left_or_right(self, to):
         with pytest.raises(ValueError, match='forward_warp: to must be "left" or "right"'):
-            FORWARD(_ones(1, 1, 3, 4), to)
+            FORWARD(ones(1, 1, 3, 4), to)
 
     def test_raises_when_disp_is_not_a_tensor(self):
         with pytest.raises(TypeError, match="forward_warp: disp must be a tensor"):

@@ -2,125 +2,25 @@
 
 from __future__ import annotations
 
-import re
-
 import pytest
 import torch
 
 import ltnet.ops
 from ltnet.ops import reference
 
-OP = "geometry_target_volume"
-FORWARD = ltnet.ops.geometry_target_volume
+import op_cases
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
+
+CASES = op_cases.GEOMETRY_TARGET_VOLUME
+FORWARD = CASES.forward
+SAMPLE_NAMES = CASES.sample_names
+sample = CASES.sample
+BAD_INPUTS = CASES.bad_inputs
+BACKWARD_BAD_INPUTS = CASES.backward_bad_inputs
 
 IMPLEMENTATIONS = [
     pytest.param(ltnet.ops.geometry_target_volume, id="native"),
     pytest.param(reference.geometry_target_volume, id="reference"),
-]
-
-
-def sample_inputs(dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> list[tuple[str, tuple]]:
-    """(name, (attn, target, side)) cases shared by correctness, gradient and opcheck tests."""
-    generator = torch.Generator().manual_seed(0)
-
-    def randn(*shape: int) -> torch.Tensor:
-        return torch.randn(shape, generator=generator, dtype=torch.float64).to(dtype)
-
-    samples = [
-        ("random_left", (randn(2, 2, 3, 2, 5), randn(2, 2, 2, 5), "left")),
-        ("random_right", (randn(2, 2, 3, 2, 5), randn(2, 2, 2, 5), "right")),
-        ("max_disp_equals_width_left", (randn(1, 2, 5, 2, 5), randn(1, 2, 2, 5), "left")),
-        ("max_disp_equals_width_right", (randn(1, 2, 5, 2, 5), randn(1, 2, 2, 5), "right")),
-        ("more_bins_than_width_left", (randn(1, 2, 5, 2, 3), randn(1, 2, 2, 3), "left")),
-        ("more_bins_than_width_right", (randn(1, 2, 5, 2, 3), randn(1, 2, 2, 3), "right")),
-        ("width_1", (randn(1, 2, 1, 3, 1), randn(1, 2, 3, 1), "right")),
-        # attn from a permuted (B, C, H, W, D) block, target transposed
-        ("noncontiguous", (randn(2, 2, 2, 5, 3).permute(0, 1, 4, 2, 3), randn(2, 2, 5, 2).transpose(2, 3), "left")),
-        (
-            "channels_last",
-            (
-                randn(2, 2, 3, 2, 5).to(memory_format=torch.channels_last_3d),
-                randn(2, 2, 2, 5).to(memory_format=torch.channels_last),
-                "right",
-            ),
-        ),
-        ("empty_batch", (randn(0, 3, 4, 2, 6), randn(0, 3, 2, 6), "left")),
-    ]
-    return [(name, tuple(_leaf(a, requires_grad) for a in args)) for name, args in samples]
-
-
-def _leaf(value, requires_grad: bool):
-    return value.requires_grad_(requires_grad) if isinstance(value, torch.Tensor) else value
-
-
-SAMPLE_NAMES = [name for name, _ in sample_inputs()]
-
-
-def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> tuple:
-    return dict(sample_inputs(dtype, requires_grad))[name]
-
-
-def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet._geometry_target_volume_backward) for every sample input."""
-    generator = torch.Generator().manual_seed(1)
-    cases = []
-    for name, (attn, target, side) in sample_inputs(dtype):
-        grad_out = torch.randn(attn.shape, generator=generator, dtype=torch.float64).to(dtype)
-        cases.append((name, (grad_out, attn, target, side)))
-    return cases
-
-
-def thread_inputs() -> tuple:
-    """Inputs big enough that at::parallel_for splits them over two threads."""
-    generator = torch.Generator().manual_seed(2)
-    attn = torch.randn(2, 8, 8, 16, 32, generator=generator)
-    target = torch.randn(2, 8, 16, 32, generator=generator)
-    return attn.requires_grad_(), target.requires_grad_(), "right"
-
-
-def _ones(*shape: int, dtype=torch.float32) -> torch.Tensor:
-    return torch.ones(shape, dtype=dtype)
-
-
-TARGET_MISMATCH = re.escape(
-    "geometry_target_volume: target must be (B, C, H, W) = (1, 3, 2, 6) to match attn (1, 3, 4, 2, 6), got"
-)
-# (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
-BAD_INPUTS = [
-    ("attn_rank_4", lambda: (_ones(1, 3, 2, 6), _ones(1, 3, 2, 6), "left"), ValueError,
-     re.escape("geometry_target_volume: attn must be (B, C, D, H, W), got (1, 3, 2, 6)")),
-    ("target_rank_5", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 4, 2, 6), "left"), ValueError,
-     re.escape("geometry_target_volume: target must be (B, C, H, W), got (1, 3, 4, 2, 6)")),
-    ("mismatched_batch", lambda: (_ones(1, 3, 4, 2, 6), _ones(2, 3, 2, 6), "left"), ValueError,
-     TARGET_MISMATCH + re.escape(" (2, 3, 2, 6)")),
-    ("mismatched_channels", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 4, 2, 6), "left"), ValueError,
-     TARGET_MISMATCH + re.escape(" (1, 4, 2, 6)")),
-    ("mismatched_height", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 3, 6), "right"), ValueError,
-     TARGET_MISMATCH + re.escape(" (1, 3, 3, 6)")),
-    ("mismatched_width", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 5), "right"), ValueError,
-     TARGET_MISMATCH + re.escape(" (1, 3, 2, 5)")),
-    ("mismatched_dtype", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6, dtype=torch.bfloat16), "left"), TypeError,
-     r"geometry_target_volume: target must have the dtype of attn \((torch\.float32|Float)\)"),
-    ("mismatched_device", lambda: (_ones(1, 3, 4, 2, 6), torch.ones(1, 3, 2, 6, device="meta"), "left"), ValueError,
-     re.escape("geometry_target_volume: target must be on the device of attn (cpu), got meta")),
-    ("integer_dtype", lambda: (torch.ones(1, 3, 4, 2, 6, dtype=torch.int32), torch.ones(1, 3, 2, 6, dtype=torch.int32),
-                               "left"), TypeError,
-     "geometry_target_volume: attn must be float32, float64 or bfloat16, got"),
-    ("unknown_side", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "up"), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got "up"')),
-    ("side_is_case_sensitive", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "Left"), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got "Left"')),
-    ("empty_side", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), ""), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got ""')),
-]
-
-BACKWARD_BAD_INPUTS = [
-    ("grad_out_wrong_shape", lambda: (_ones(1, 3, 3, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "left"),
-     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 3, 2, 6)")),
-    ("grad_out_rank_4", lambda: (_ones(1, 3, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "right"),
-     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 2, 6)")),
-    ("unknown_side", lambda: (_ones(1, 3, 4, 2, 6), _ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), "up"),
-     ValueError, re.escape('geometry_target_volume: side must be "left" or "right", got "up"')),
 ]
 
 
@@ -163,14 +63,14 @@ class TestGeometryTargetVolume:
     @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
     def test_matches_naive_loops_on_sample_inputs(self, name, impl):
         args = sample(name)
-        torch.testing.assert_close(impl(*args), naive_geometry_target_volume(*args), rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(impl(*args), naive_geometry_target_volume(*args), **NAIVE)
 
     @pytest.mark.parametrize("name", SAMPLE_NAMES)
     def test_bfloat16_matches_float32_result(self, name):
         attn, target, side = sample(name, torch.bfloat16)
         got = FORWARD(attn, target, side)
         assert got.dtype == torch.bfloat16
-        torch.testing.assert_close(got.float(), FORWARD(attn.float(), target.float(), side), rtol=1.6e-2, atol=1e-2)
+        torch.testing.assert_close(got.float(), FORWARD(attn.float(), target.float(), side), **BFLOAT16_VS_FLOAT32)
 
     @pytest.mark.parametrize("case", LITERAL_TABLE, ids=[c[0] for c in LITERAL_TABLE])
     @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
@@ -241,7 +141,7 @@ class TestGeometryTargetVolume:
     @pytest.mark.parametrize("side", [None, 0, "left "])
     def test_raises_when_side_is_not_left_or_right(self, side):
         with pytest.raises(ValueError, match='geometry_target_volume: side must be "left" or "right"'):
-            FORWARD(_ones(1, 3, 4, 2, 6), _ones(1, 3, 2, 6), side)
+            FORWARD(ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), side)
 
     @pytest.mark.parametrize("case", BACKWARD_BAD_INPUTS, ids=[c[0] for c in BACKWARD_BAD_INPUTS])
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):

@@ -24,12 +24,13 @@ import torch
 import ltnet.ops
 from ltnet.ops import _limits
 
+from op_cases import DTYPES, OPS, outputs_of
+
 try:
     from ltnet._build_info import SANITIZE
 except ImportError:
     SANITIZE = "OFF"
 
-OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
 ITERATIONS = 1000
 WARM_UP = 100
 RSS_SLACK_BYTES = 5 * 1024 * 1024
@@ -62,8 +63,7 @@ def _small_inputs(op: str, layout: str = "contiguous") -> tuple:
 
 def _forward_backward(op: str, args: tuple) -> None:
     leaves = tuple(a.detach().requires_grad_() if isinstance(a, torch.Tensor) else a for a in args)
-    outputs = getattr(ltnet.ops, op)(*leaves)
-    outputs = outputs if isinstance(outputs, tuple) else (outputs,)
+    outputs = outputs_of(getattr(ltnet.ops, op)(*leaves))
     sum(o.sum() for o in outputs if o.requires_grad).backward()
 
 
@@ -103,7 +103,7 @@ def _peak_tensor_bytes(call) -> int:
 
 class TestDocumentedPeak:
     @pytest.mark.parametrize("layout", ["contiguous", "permuted", "expanded"])
-    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16], ids=str)
+    @pytest.mark.parametrize("dtype", DTYPES, ids=str)
     @pytest.mark.parametrize("op", OPS)
     def test_estimate_is_the_peak_of_the_kernels_tensors(self, op, dtype, layout):
         args = tuple(a.to(dtype) if isinstance(a, torch.Tensor) else a for a in _small_inputs(op, layout))

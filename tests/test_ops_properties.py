@@ -29,6 +29,8 @@ from hypothesis import strategies as st
 import ltnet.ops
 from ltnet.ops import reference
 
+from op_cases import DTYPES, INF, NAN, PROPERTY_GRAD_TOLERANCES, PROPERTY_TOLERANCES, detached_leaf, ones
+
 _QUIET = [HealthCheck.too_slow, HealthCheck.data_too_large]
 settings.register_profile(
     "ci", max_examples=30, derandomize=True, database=None, deadline=None, print_blob=True,
@@ -38,22 +40,9 @@ settings.register_profile("dev", max_examples=100, deadline=None, print_blob=Tru
 settings.register_profile("long", max_examples=2000, deadline=None, print_blob=True, suppress_health_check=_QUIET)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-NAN, INF = float("nan"), float("inf")
-DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 # Entries that break naive arithmetic: overflow of a square in float32 (1e20) and in float64 (1e300),
 # underflow (1e-30), denormals (1e-40 in float32, 5e-324 in float64), signed zeros, NaN and infinities.
 SPECIALS = (NAN, INF, -INF, 0.0, -0.0, 1e20, -1e20, 1e30, -1e30, 3e38, 1e300, 1e-30, -1e-30, 1e-40, 5e-324)
-# The largest relative gap between neighbouring bfloat16 numbers (8 significant bits).
-BF16_STEP = 2.0**-7
-# Forward tolerances for results summed in another order than the reference's.
-TOLERANCES = {
-    torch.float32: {"rtol": 1e-5, "atol": 1e-5},
-    torch.float64: {"rtol": 1e-10, "atol": 1e-12},
-    # both sides compute in float32 and round once: one bfloat16 step apart at most, plus float32 error
-    torch.bfloat16: {"rtol": BF16_STEP, "atol": 1e-5},
-}
-# Gradient tolerances, relative to the largest gradient (the reference's autograd sums differently).
-GRAD_TOLERANCES = {torch.float32: 1e-4, torch.float64: 1e-9}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -117,7 +106,7 @@ def _assert_matches(got: torch.Tensor, expected: torch.Tensor, exact: bool = Fal
     assert got.shape == expected.shape and got.dtype == expected.dtype
     # NaN exactly where the reference has NaN, infinities equal, the rest within tolerance
     assert torch.equal(torch.isnan(got), torch.isnan(expected)), "NaN in other places than the reference's"
-    tolerance = {"rtol": 0.0, "atol": 0.0} if exact else TOLERANCES[got.dtype]
+    tolerance = {"rtol": 0.0, "atol": 0.0} if exact else PROPERTY_TOLERANCES[got.dtype]
     torch.testing.assert_close(got, expected, equal_nan=True, **tolerance)
 
 
@@ -125,11 +114,8 @@ def _assert_gradients_match(got, expected, dtype) -> None:
     for g, e in zip(got, expected):
         assert g.shape == e.shape
         scale = max(1.0, e.abs().max().item()) if e.numel() else 1.0
-        torch.testing.assert_close(g, e, rtol=GRAD_TOLERANCES[dtype], atol=GRAD_TOLERANCES[dtype] * scale)
-
-
-def _leaf(t: torch.Tensor) -> torch.Tensor:
-    return t.detach().requires_grad_()  # keeps the strides
+        tolerance = PROPERTY_GRAD_TOLERANCES[dtype]
+        torch.testing.assert_close(g, e, rtol=tolerance, atol=tolerance * scale)
 
 
 def _gradients(outputs, inputs, grads):
@@ -177,7 +163,7 @@ class TestCorrelationVolumesProperties:
         left, right, D = case
         B, _, H, W = left.shape
         grads = [data.draw(laid_out(data.draw(values((B, 1, D, H, W), specials=False)), left.dtype)) for _ in "lr"]
-        inputs = (_leaf(left), _leaf(right))
+        inputs = (detached_leaf(left), detached_leaf(right))
         got = _gradients(ltnet.ops.correlation_volumes(*inputs, D), inputs, grads)
         if left.dtype == torch.float64:
             expected = _gradients(reference.correlation_volumes(*inputs, D), inputs, grads)
@@ -187,7 +173,7 @@ class TestCorrelationVolumesProperties:
         # |g_unit| / (|v| + eps) that cancel (for C = 1 almost entirely), so float32 error is relative
         # to those terms, not to the result: compare with the reference in float64 within a few float32
         # steps of the largest term, summed over the C + D products that make each entry.
-        exact = [_leaf(t.double()) for t in inputs]
+        exact = [detached_leaf(t.double()) for t in inputs]
         truth = _gradients(reference.correlation_volumes(*exact, D), exact, [g.double() for g in grads])
         C = left.shape[1]
         g_unit = sum(g.double().abs().sum(dim=2).max().item() for g in grads if g.numel()) / max(C, 1)
@@ -262,7 +248,7 @@ class TestGeometryTargetVolumeProperties:
     def test_gradients_match_reference(self, case, data):
         attn, target, side = case
         grad = data.draw(laid_out(data.draw(values(tuple(attn.shape), specials=False)), attn.dtype))
-        inputs = (_leaf(attn), _leaf(target))
+        inputs = (detached_leaf(attn), detached_leaf(target))
         got = _gradients(ltnet.ops.geometry_target_volume(*inputs, side), inputs, grad)
         expected = _gradients(reference.geometry_target_volume(*inputs, side), inputs, grad)
         _assert_gradients_match(got, expected, attn.dtype)
@@ -312,7 +298,7 @@ class TestTopkSoftArgminProperties:
         cost, k = case
         B, _, H, W = cost.shape
         grad = data.draw(laid_out(data.draw(values((B, 1, H, W), specials=False)), cost.dtype))
-        inputs = (_leaf(cost),)
+        inputs = (detached_leaf(cost),)
         got = _gradients(ltnet.ops.topk_soft_argmin(*inputs, k), inputs, grad)
         expected = _gradients(reference.topk_soft_argmin(*inputs, k), inputs, grad)
         _assert_gradients_match(got, expected, cost.dtype)
@@ -351,7 +337,7 @@ class TestForwardWarpProperties:
     def test_gradients_match_reference_exactly(self, case, data):
         disp, to, rounding = case
         grad = data.draw(laid_out(data.draw(values(tuple(disp.shape), specials=False)), disp.dtype))
-        inputs = (_leaf(disp),)
+        inputs = (detached_leaf(disp),)
         got = _gradients(ltnet.ops.forward_warp(*inputs, to, rounding)[0], inputs, grad)
         expected = _gradients(reference.forward_warp(*inputs, to, rounding)[0], inputs, grad)
         for g, e in zip(got, expected):
@@ -363,10 +349,6 @@ class TestForwardWarpProperties:
 
 BAD_DTYPES = (torch.float16, torch.int32, torch.int64, torch.bool, torch.complex64, torch.uint8)
 WRONG_STRINGS = ("", "Left", "up", "left ", "nearest", "floor", "round", "right\0")
-
-
-def _ones(shape, dtype=torch.float32) -> torch.Tensor:
-    return torch.ones(shape, dtype=dtype)
 
 
 def _other_rank(draw, shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -396,23 +378,24 @@ class TestIllegalArguments:
         W = shape[3]
         kind = data.draw(st.sampled_from(["rank", "shape", "dtype", "dtype_mismatch", "max_disp", "max_disp_type"]))
         note(kind)
-        left, right, max_disp = _ones(shape), _ones(shape), data.draw(st.integers(1, W))
+        left, right, max_disp = ones(*shape), ones(*shape), data.draw(st.integers(1, W))
         if kind == "rank":
             which = data.draw(st.sampled_from(["feat_left", "feat_right"]))
-            bad = _ones(_other_rank(data.draw, shape))
+            bad = ones(*_other_rank(data.draw, shape))
             args = (bad, right, max_disp) if which == "feat_left" else (left, bad, max_disp)
             _check_raises(op, which, ValueError, call, args)
         elif kind == "shape":
             dim = data.draw(st.integers(0, 3))
             other = list(shape)
             other[dim] = data.draw(st.integers(0, 6).filter(lambda n: n != shape[dim]))
-            _check_raises(op, "feat_right", ValueError, call, (left, _ones(tuple(other)), max_disp))
+            _check_raises(op, "feat_right", ValueError, call, (left, ones(*other), max_disp))
         elif kind == "dtype":
             dtype = data.draw(st.sampled_from(BAD_DTYPES))
-            _check_raises(op, "feat_left", TypeError, call, (_ones(shape, dtype), _ones(shape, dtype), max_disp))
+            bad = ones(*shape, dtype=dtype)
+            _check_raises(op, "feat_left", TypeError, call, (bad, bad.clone(), max_disp))
         elif kind == "dtype_mismatch":
             a, b = data.draw(st.permutations(DTYPES).map(lambda p: p[:2]))
-            _check_raises(op, "feat_right", TypeError, call, (_ones(shape, a), _ones(shape, b), max_disp))
+            _check_raises(op, "feat_right", TypeError, call, (ones(*shape, dtype=a), ones(*shape, dtype=b), max_disp))
         elif kind == "max_disp":
             bad = data.draw(st.integers(-(2**63), 0) | st.integers(W + 1, 2**63 - 1))
             _check_raises(op, "max_disp", ValueError, call, (left, right, bad))
@@ -424,18 +407,18 @@ class TestIllegalArguments:
     def test_geometry_target_volume_raises_naming_the_argument(self, data):
         op, call = "geometry_target_volume", ltnet.ops.geometry_target_volume
         B, C, D, H, W = data.draw(_base_shape(5))
-        attn, target, side = _ones((B, C, D, H, W)), _ones((B, C, H, W)), data.draw(st.sampled_from(["left", "right"]))
+        attn, target, side = ones(B, C, D, H, W), ones(B, C, H, W), data.draw(st.sampled_from(["left", "right"]))
         kind = data.draw(st.sampled_from(["rank_attn", "rank_target", "target_shape", "dtype", "dtype_mismatch", "side"]))
         note(kind)
         if kind == "rank_attn":
-            _check_raises(op, "attn", ValueError, call, (_ones(_other_rank(data.draw, attn.shape)), target, side))
+            _check_raises(op, "attn", ValueError, call, (ones(*_other_rank(data.draw, attn.shape)), target, side))
         elif kind == "rank_target":
-            _check_raises(op, "target", ValueError, call, (attn, _ones(_other_rank(data.draw, target.shape)), side))
+            _check_raises(op, "target", ValueError, call, (attn, ones(*_other_rank(data.draw, target.shape)), side))
         elif kind == "target_shape":
             dim = data.draw(st.integers(0, 3))
             other = list(target.shape)
             other[dim] = data.draw(st.integers(0, 6).filter(lambda n: n != target.shape[dim]))
-            _check_raises(op, "target", ValueError, call, (attn, _ones(tuple(other)), side))
+            _check_raises(op, "target", ValueError, call, (attn, ones(*other), side))
         elif kind == "dtype":
             dtype = data.draw(st.sampled_from(BAD_DTYPES))
             _check_raises(op, "attn", TypeError, call, (attn.to(dtype), target.to(dtype), side))
@@ -454,31 +437,32 @@ class TestIllegalArguments:
         kind = data.draw(st.sampled_from(["rank", "dtype", "k", "k_type", "no_bins"]))
         note(kind)
         if kind == "rank":
-            _check_raises(op, "cost", ValueError, call, (_ones(_other_rank(data.draw, shape)), 1))
+            _check_raises(op, "cost", ValueError, call, (ones(*_other_rank(data.draw, shape)), 1))
         elif kind == "dtype":
-            _check_raises(op, "cost", TypeError, call, (_ones(shape, data.draw(st.sampled_from(BAD_DTYPES))), 1))
+            bad = ones(*shape, dtype=data.draw(st.sampled_from(BAD_DTYPES)))
+            _check_raises(op, "cost", TypeError, call, (bad, 1))
         elif kind == "k":
             bad = data.draw(st.integers(-(2**63), 0) | st.integers(D + 1, 2**63 - 1))
-            _check_raises(op, "k", ValueError, call, (_ones(shape), bad))
+            _check_raises(op, "k", ValueError, call, (ones(*shape), bad))
         elif kind == "k_type":
             bad = data.draw(st.sampled_from([1.0, "1", None, True]))
-            _check_raises(op, "k", TypeError, call, (_ones(shape), bad), native=False)
+            _check_raises(op, "k", TypeError, call, (ones(*shape), bad), native=False)
         else:  # D = 0: no k is legal
-            _check_raises(op, "k", ValueError, call, (_ones((shape[0], 0, shape[2], shape[3])), 1))
+            _check_raises(op, "k", ValueError, call, (ones(shape[0], 0, shape[2], shape[3]), 1))
 
     @given(st.data())
     def test_forward_warp_raises_naming_the_argument(self, data):
         op, call = "forward_warp", ltnet.ops.forward_warp
         B, _, H, W = data.draw(_base_shape(4))
-        disp = _ones((B, 1, H, W))
+        disp = ones(B, 1, H, W)
         to, rounding = data.draw(st.sampled_from(["left", "right"])), data.draw(st.sampled_from(["nearest", "floor"]))
         kind = data.draw(st.sampled_from(["rank", "channels", "dtype", "to", "rounding"]))
         note(kind)
         if kind == "rank":
-            _check_raises(op, "disp", ValueError, call, (_ones(_other_rank(data.draw, disp.shape)), to, rounding))
+            _check_raises(op, "disp", ValueError, call, (ones(*_other_rank(data.draw, disp.shape)), to, rounding))
         elif kind == "channels":
             channels = data.draw(st.integers(0, 4).filter(lambda n: n != 1))
-            _check_raises(op, "disp", ValueError, call, (_ones((B, channels, H, W)), to, rounding))
+            _check_raises(op, "disp", ValueError, call, (ones(B, channels, H, W), to, rounding))
         elif kind == "dtype":
             _check_raises(op, "disp", TypeError, call, (disp.to(data.draw(st.sampled_from(BAD_DTYPES))), to, rounding))
         elif kind == "to":

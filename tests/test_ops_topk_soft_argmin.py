@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import re
 
 import pytest
 import torch
@@ -11,102 +10,19 @@ import torch
 import ltnet.ops
 from ltnet.ops import reference
 
-OP = "topk_soft_argmin"
-FORWARD = ltnet.ops.topk_soft_argmin
+import op_cases
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
+
+CASES = op_cases.TOPK_SOFT_ARGMIN
+FORWARD = CASES.forward
+SAMPLE_NAMES = CASES.sample_names
+sample = CASES.sample
+BAD_INPUTS = CASES.bad_inputs
+BACKWARD_BAD_INPUTS = CASES.backward_bad_inputs
 
 IMPLEMENTATIONS = [
     pytest.param(ltnet.ops.topk_soft_argmin, id="native"),
     pytest.param(reference.topk_soft_argmin, id="reference"),
-]
-
-
-def sample_inputs(dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> list[tuple[str, tuple]]:
-    """(name, (cost, k)) cases shared by correctness, gradient and opcheck tests."""
-    generator = torch.Generator().manual_seed(0)
-
-    def randn(*shape: int) -> torch.Tensor:
-        return torch.randn(shape, generator=generator, dtype=torch.float64).to(dtype)
-
-    samples = [
-        ("random_k2", (randn(2, 6, 3, 4), 2)),
-        ("k1", (randn(1, 5, 2, 3), 1)),
-        ("k3", (randn(1, 7, 2, 3), 3)),
-        ("k_equals_d", (randn(1, 4, 2, 3), 4)),
-        ("single_bin", (randn(1, 1, 2, 3), 1)),
-        ("width_1", (randn(2, 5, 3, 1), 2)),
-        # (B, H, W, D) laid out, viewed as (B, D, H, W)
-        ("noncontiguous", (randn(2, 3, 4, 6).permute(0, 3, 1, 2), 2)),
-        ("channels_last", (randn(2, 6, 3, 4).to(memory_format=torch.channels_last), 3)),
-        ("empty_batch", (randn(0, 6, 3, 4), 2)),
-    ]
-    return [(name, tuple(_leaf(a, requires_grad) for a in args)) for name, args in samples]
-
-
-def _leaf(value, requires_grad: bool):
-    return value.requires_grad_(requires_grad) if isinstance(value, torch.Tensor) else value
-
-
-SAMPLE_NAMES = [name for name, _ in sample_inputs()]
-
-
-def sample(name: str, dtype: torch.dtype = torch.float64, requires_grad: bool = False) -> tuple:
-    return dict(sample_inputs(dtype, requires_grad))[name]
-
-
-def backward_sample_inputs(dtype: torch.dtype = torch.float64) -> list[tuple[str, tuple]]:
-    """(name, args of torch.ops.ltnet._topk_soft_argmin_backward) for every sample input."""
-    generator = torch.Generator().manual_seed(1)
-    cases = []
-    for name, (cost, k) in sample_inputs(dtype):
-        B, _, H, W = cost.shape
-        grad_out = torch.randn((B, 1, H, W), generator=generator, dtype=torch.float64).to(dtype)
-        cases.append((name, (grad_out, cost, k)))
-    return cases
-
-
-def thread_inputs() -> tuple:
-    """Inputs big enough that at::parallel_for splits them over two threads."""
-    generator = torch.Generator().manual_seed(2)
-    return torch.randn(2, 16, 64, 32, generator=generator).requires_grad_(), 2
-
-
-def _ones(*shape: int, dtype=torch.float32) -> torch.Tensor:
-    return torch.ones(shape, dtype=dtype)
-
-
-# (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
-BAD_INPUTS = [
-    ("cost_rank_3", lambda: (_ones(6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (6, 3, 4)")),
-    ("cost_rank_5", lambda: (_ones(1, 1, 6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (1, 1, 6, 3, 4)")),
-    ("integer_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.int64), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("bool_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.bool), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("float16_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.float16), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("k_0", lambda: (_ones(1, 6, 3, 4), 0), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 0")),
-    ("k_negative", lambda: (_ones(1, 6, 3, 4), -1), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got -1")),
-    ("k_exceeds_disparities", lambda: (_ones(1, 6, 3, 4), 7), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7")),
-    ("k_huge", lambda: (_ones(1, 6, 3, 4), 2**62), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got")),
-    ("no_disparities", lambda: (_ones(1, 0, 3, 4), 1), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 0], got 1")),
-]
-
-BACKWARD_BAD_INPUTS = [
-    ("grad_out_wrong_channels", lambda: (_ones(1, 2, 3, 4), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 2, 3, 4)")),
-    ("grad_out_wrong_width", lambda: (_ones(1, 1, 3, 5), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
-    ("grad_out_rank_3", lambda: (_ones(1, 3, 4), _ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 3, 4)")),
-    ("k_exceeds_disparities", lambda: (_ones(1, 1, 3, 4), _ones(1, 6, 3, 4), 7), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7")),
 ]
 
 
@@ -169,14 +85,14 @@ class TestTopkSoftArgmin:
     @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
     def test_matches_naive_loops_on_sample_inputs(self, name, impl):
         cost, k = sample(name)
-        torch.testing.assert_close(impl(cost, k), naive_topk_soft_argmin(cost, k), rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(impl(cost, k), naive_topk_soft_argmin(cost, k), **NAIVE)
 
     @pytest.mark.parametrize("name", SAMPLE_NAMES)
     def test_bfloat16_matches_float32_result(self, name):
         cost, k = sample(name, torch.bfloat16)
         got = FORWARD(cost, k)
         assert got.dtype == torch.bfloat16
-        torch.testing.assert_close(got.float(), FORWARD(cost.float(), k), rtol=1.6e-2, atol=1e-2)
+        torch.testing.assert_close(got.float(), FORWARD(cost.float(), k), **BFLOAT16_VS_FLOAT32)
 
     @pytest.mark.parametrize("case", LITERAL_TABLE, ids=[c[0] for c in LITERAL_TABLE])
     @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
@@ -263,7 +179,7 @@ class TestTopkSoftArgmin:
     @pytest.mark.parametrize("k", [2.0, "2", None, True])
     def test_raises_when_k_is_not_an_int(self, k):
         with pytest.raises(TypeError, match="topk_soft_argmin: k must be an int"):
-            FORWARD(_ones(1, 6, 3, 4), k)
+            FORWARD(ones(1, 6, 3, 4), k)
 
     def test_raises_when_cost_is_not_a_tensor(self):
         with pytest.raises(TypeError, match="topk_soft_argmin: cost must be a tensor"):
