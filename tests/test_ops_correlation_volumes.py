@@ -1,4 +1,4 @@
-"""Tests of ltnet.ops.correlation_volumes (DESIGN.md section 2, op 1)."""
+"""Tests of ltnet.ops.correlation_volumes (docs/operators.md, op 1)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ SAMPLE_NAMES = CASES.sample_names
 sample = CASES.sample
 BAD_INPUTS = CASES.bad_inputs
 BACKWARD_BAD_INPUTS = CASES.backward_bad_inputs
-# Written down from DESIGN.md, not imported from the code under test: n(v) = v / (||v||_2 + 1e-5).
+# Written down from docs/operators.md, not imported from the code under test:
+# n(v) = v / (||v||_2 + 1e-5).
 NORM_EPS = 1e-5
 ZERO_FEATURE_GRAD_RTOL = 1e-5
 
@@ -30,7 +31,7 @@ IMPLEMENTATIONS = [
 
 
 def naive_correlation_volumes(feat_left: torch.Tensor, feat_right: torch.Tensor, max_disp: int):
-    """DESIGN.md section 2, op 1, as loops over Python floats (tiny shapes only), in float64."""
+    """docs/operators.md, op 1, as loops over Python floats (tiny shapes only), in float64."""
     B, C, H, W = feat_left.shape
     L, R = feat_left.double().tolist(), feat_right.double().tolist()
 

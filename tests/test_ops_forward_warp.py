@@ -1,4 +1,4 @@
-"""Tests of ltnet.ops.forward_warp (DESIGN.md section 2, op 4).
+"""Tests of ltnet.ops.forward_warp (docs/operators.md, op 4).
 
 The warp is exact: values and gradients are copies of input entries, so every comparison is
 torch.equal, never a tolerance.
@@ -32,7 +32,7 @@ IMPLEMENTATIONS = [
 
 
 def naive_forward_warp(disp: torch.Tensor, to: str, rounding: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """DESIGN.md section 2, op 4, as loops over Python floats (tiny shapes only), in float64."""
+    """docs/operators.md, op 4, as loops over Python floats (tiny shapes only), in float64."""
     B, _, H, W = disp.shape
     values = disp.double().tolist()
     warped, valid = [], []

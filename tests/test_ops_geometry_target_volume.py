@@ -1,4 +1,4 @@
-"""Tests of ltnet.ops.geometry_target_volume (DESIGN.md section 2, op 2)."""
+"""Tests of ltnet.ops.geometry_target_volume (docs/operators.md, op 2)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ IMPLEMENTATIONS = [
 
 
 def naive_geometry_target_volume(attn: torch.Tensor, target: torch.Tensor, side: str) -> torch.Tensor:
-    """DESIGN.md section 2, op 2, as loops over Python floats (tiny shapes only), in float64."""
+    """docs/operators.md, op 2, as loops over Python floats (tiny shapes only), in float64."""
     B, C, D, H, W = attn.shape
     A, T = attn.double().tolist(), target.double().tolist()
 

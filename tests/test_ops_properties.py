@@ -204,7 +204,7 @@ class TestCorrelationVolumesProperties:
 
     def test_no_channels_gives_nan_inside_and_zero_outside_the_image(self):
         # C = 0 passes the argument checks; the reference gives mean() over no channels = NaN inside
-        # the image and 0 outside it, as DESIGN.md section 2 says ("Out-of-image entries are 0").
+        # the image and 0 outside it, as docs/operators.md says ("Out-of-image entries are 0").
         left = torch.ones(1, 0, 2, 4)
         got = ltnet.ops.correlation_volumes(left, left, 3)
         expected = reference.correlation_volumes(left, left, 3)

@@ -1,4 +1,4 @@
-"""Tests of ltnet.ops.topk_soft_argmin (DESIGN.md section 2, op 3)."""
+"""Tests of ltnet.ops.topk_soft_argmin (docs/operators.md, op 3)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _selected(values: list[float], k: int) -> list[int]:
 
 
 def naive_topk_soft_argmin(cost: torch.Tensor, k: int) -> torch.Tensor:
-    """DESIGN.md section 2, op 3, as loops over Python floats (tiny shapes, finite costs), in float64."""
+    """docs/operators.md, op 3, as loops over Python floats (tiny shapes, finite costs), in float64."""
     B, D, H, W = cost.shape
     values = cost.double().tolist()
     out = []
@@ -48,7 +48,7 @@ def naive_topk_soft_argmin(cost: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def expected_gradient(cost: torch.Tensor, k: int, grad_out: torch.Tensor) -> torch.Tensor:
-    """d out / d cost[i_j] = p_j (i_j - out) at the k selected bins, 0 elsewhere (DESIGN.md)."""
+    """d out / d cost[i_j] = p_j (i_j - out) at the k selected bins, 0 elsewhere (docs/operators.md)."""
     values, index = cost.detach().sort(dim=1, descending=True, stable=True)
     values, index = values[:, :k], index[:, :k]
     probs = torch.softmax(values, dim=1)

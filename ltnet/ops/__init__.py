@@ -2,7 +2,8 @@
 
 Each op checks its arguments, runs the native kernel (torch.ops.ltnet.*) on CPU tensors and its
 plain-torch reference (``ltnet.ops.reference``) on any other device, so GPU training uses the
-same model code.
+same model code. The contract of each op (shapes, zero fill, ties, rounding, gradients, errors,
+the memory limit) is docs/operators.md.
 """
 
 from .._extension import load as _load

@@ -1,6 +1,6 @@
 """Plain-torch implementations of the four cost-volume operators.
 
-These are the specification in executable form (DESIGN.md section 2). They are used by the tests as
+These are the specification in executable form (docs/operators.md). They are used by the tests as
 the expectation for the native kernels, by every non-CPU device (so a GPU run uses the same model
 code), and by ONNX export. They are written to be fast in plain torch (each choice timed on CPU): norms once,
 a strided view where it beats a loop over disparities (target volume) and a loop where it beats a
