@@ -194,7 +194,7 @@ class TestLimit:
             "from ltnet.ops import _limits\n"
             "print(_limits.get_memory_limit())\n"
             "try:\n"
-            "    ltnet.ops.topk_soft_argmin(torch.ones(1, 4, 8, 8), 2)\n"
+            "    ltnet.ops.topk_soft_argmin(torch.ones(1, 4, 16, 16), 2)\n"  # 1 KiB of output + row buffers
             "except MemoryError as error:\n"
             "    print(type(error).__name__, error)\n"
         )

@@ -184,7 +184,8 @@ def geometry_target_volume_bytes(
 
 
 def topk_soft_argmin_bytes(cost: torch.Tensor, k: int, row_buffers: bool = True) -> int:
-    """B H W s (out) + a copy of strided cost (B D H W s) + tasks x ((k W + k + 4 W) a + (k W + W) 8)."""
+    """B H W s (out) + a copy of strided cost (B D H W s) + tasks x row buffers: 4 W a for k = 2
+    (the two best values and bins per pixel), else (k W + k) a + (k W + W) 8."""
     B, _, H, W = cost.shape
     s, a = _sizes(cost)
     outputs = B * H * W * s
@@ -192,7 +193,8 @@ def topk_soft_argmin_bytes(cost: torch.Tensor, k: int, row_buffers: bool = True)
         return outputs
     total = outputs + _copy_bytes(cost)
     if row_buffers:
-        total += _tasks(B * H) * ((k * W + k + 4 * W) * a + (k * W + W) * INT64_BYTES)
+        per_task = 4 * W * a if k == 2 else (k * W + k) * a + (k * W + W) * INT64_BYTES
+        total += _tasks(B * H) * per_task
     return total
 
 
