@@ -6,7 +6,9 @@
 
 Shapes: inference = 320x640 image at max_disp 192 (80x160 features, D = 48); training = batch 2,
 256x512 (64x128 features, D = 48). C = 48 for the correlation, C = 8 for the target volume.
-The reference is the best plain-torch version we have (ltnet.ops.reference), timed in the same run.
+Baselines, timed in the same run: the reference (ltnet.ops.reference, the contract in plain torch,
+exact ties and rounding), and for top-k and the warp also "plain": the fastest plain torch we
+could write for the op (module PLAIN below), which is what their goals are measured against.
 """
 
 from __future__ import annotations
@@ -29,6 +31,40 @@ CORRELATION_CHANNELS = 48
 TARGET_CHANNELS = 8
 GOALS_FORWARD = {"correlation_volumes": 5.0, "geometry_target_volume": 2.5, "topk_soft_argmin": 3.0, "forward_warp": 5.0}
 GOAL_FORWARD_BACKWARD = 2.0
+
+
+class PLAIN:
+    """The fastest plain-torch versions of two ops, a speed baseline (not the contract: ties and
+    rounding follow torch). Measured alternatives on 2 cores at 80x160, D = 48: torch.topk(2, dim=1)
+    + softmax is ~2x slower than two max passes forward and backward; topk on a permuted last dim and
+    topk(sorted=False) are no faster."""
+
+    @staticmethod
+    def topk_soft_argmin(cost: torch.Tensor, k: int = 2) -> torch.Tensor:
+        if k != 2:
+            values, index = cost.topk(k, dim=1)
+            return (torch.softmax(values, dim=1) * index.to(cost.dtype)).sum(1, keepdim=True)
+        # two max passes; softmax of two values = sigmoid of their difference
+        best, first = cost.max(dim=1, keepdim=True)
+        second_best, second = cost.scatter(1, first, float("-inf")).max(dim=1, keepdim=True)
+        p_second = torch.sigmoid(second_best - best)
+        return first.to(cost.dtype) + p_second * (second - first).to(cost.dtype)
+
+    @staticmethod
+    def forward_warp(disp: torch.Tensor, to: str, rounding: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
+        # scatter_reduce(amax) into W + 1 columns (the last one takes the skipped sources)
+        W = disp.shape[-1]
+        columns = torch.arange(W, dtype=disp.dtype)
+        position = columns + disp if to == "left" else columns - disp
+        if rounding == "nearest":
+            position = position + 0.5
+        target = torch.floor(position)
+        keep = (disp >= 0) & torch.isfinite(disp) & (target >= 0) & (target < W)
+        target = torch.where(keep, target, W).long()
+        shape = disp.shape[:-1] + (W + 1,)
+        warped = disp.new_zeros(shape).scatter_reduce(-1, target, torch.where(keep, disp, 0.0), "amax")
+        valid = disp.new_zeros(shape).scatter(-1, target, 1.0)
+        return warped[..., :W], valid[..., :W]
 
 
 def make_cases(B: int, H: int, W: int, D: int) -> dict:
@@ -70,7 +106,10 @@ def run(shapes: list[str], threads: list[int], min_time: float) -> list[dict]:
                     torch.set_num_threads(n)
                     for mode in ("forward", "forward+backward"):
                         timings = {}
-                        for impl_name, impl in (("native", ops), ("reference", reference)):
+                        impls = [("native", ops), ("reference", reference)]
+                        if hasattr(PLAIN, op_name):
+                            impls.append(("plain", PLAIN))
+                        for impl_name, impl in impls:
                             if mode == "forward":
                                 def fn(impl=impl):
                                     with torch.no_grad():
@@ -79,18 +118,28 @@ def run(shapes: list[str], threads: list[int], min_time: float) -> list[dict]:
                                 fn = forward_backward(call, impl, inputs)
                             timings[impl_name] = measure(fn, min_time=min_time)
                         native, ref = timings["native"], timings["reference"]
+                        plain = timings.get("plain")
                         goal = GOALS_FORWARD[op_name] if mode == "forward" else GOAL_FORWARD_BACKWARD
                         ratio = ref["median_ms"] / native["median_ms"]
+                        plain_ratio = plain["median_ms"] / native["median_ms"] if plain else None
+                        # the goal counts against the plain baseline where there is one
+                        judged = plain_ratio if plain else ratio
                         rows.append({
                             "op": op_name, "shape": shape_name, "mode": mode, "threads": n,
                             "native_ms": native["median_ms"], "native_min_ms": native["min_ms"],
                             "native_max_ms": native["max_ms"], "reference_ms": ref["median_ms"],
                             "reference_min_ms": ref["min_ms"], "reference_max_ms": ref["max_ms"],
-                            "speedup": ratio, "goal": goal,
-                            "meets_goal": "yes" if ratio >= goal else ("no" if n == 2 else "-"),
+                            "speedup": ratio,
+                            "plain_ms": plain["median_ms"] if plain else None,
+                            "plain_min_ms": plain["min_ms"] if plain else None,
+                            "plain_max_ms": plain["max_ms"] if plain else None,
+                            "plain_speedup": plain_ratio, "goal": goal,
+                            "goal_baseline": "plain" if plain else "reference",
+                            "meets_goal": "yes" if judged >= goal else ("no" if n == 2 else "-"),
                         })
+                        against_plain = f"  plain {plain['median_ms']:8.2f} ms  x{plain_ratio:.2f}" if plain else ""
                         print(f"  {op_name:24s} {shape_name:20s} {mode:17s} {n}t  native {native['median_ms']:8.2f} ms"
-                              f"  reference {ref['median_ms']:8.2f} ms  x{ratio:.2f}", flush=True)
+                              f"  reference {ref['median_ms']:8.2f} ms  x{ratio:.2f}{against_plain}", flush=True)
     finally:
         torch.set_num_threads(previous_threads)
     return rows
@@ -109,10 +158,15 @@ def main(argv: list[str] | None = None) -> None:
           f"commit {info['commit']}")
     rows = run(shapes, threads, min_time=0.2 if args.quick else 0.5)
     print()
-    print_table(rows, [
+    # rows without a plain baseline show "-" there
+    plain_columns = (("plain_ms", ".3f"), ("plain_speedup", ".2f"))
+    shown = [{**row, **{key: "-" if row[key] is None else format(row[key], spec) for key, spec in plain_columns}}
+             for row in rows]
+    print_table(shown, [
         ("op", "op", ""), ("shape", "shape", ""), ("mode", "mode", ""), ("threads", "threads", ""),
-        ("native_ms", "native ms", ".2f"), ("reference_ms", "reference ms", ".2f"),
-        ("speedup", "speedup", ".2f"), ("goal", "goal (2 threads)", ".1f"), ("meets_goal", "met", ""),
+        ("native_ms", "native ms", ".3f"), ("reference_ms", "reference ms", ".3f"),
+        ("speedup", "speedup", ".2f"), ("plain_ms", "plain ms", ""), ("plain_speedup", "vs plain", ""),
+        ("goal", "goal (2 threads)", ".1f"), ("goal_baseline", "goal vs", ""), ("meets_goal", "met", ""),
     ])
     write_json(args.json, {"machine": info, "rows": rows})
 
