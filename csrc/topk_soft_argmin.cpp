@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include "ops.h"
@@ -42,7 +43,8 @@ inline void insert_candidate(acc_t* values, int64_t* bins, int64_t& count, int64
 // k = 2, LTNet's setting: the two best bins of every pixel of a row, tracked in four arrays of W
 // (a Top2 row) with selects instead of branches, so the loops over x vectorise (the restrict
 // pointers let the compiler keep the selects; without them it cannot, and it branched).
-// Same ranking as insert_candidate. Bins are held as acc_t, so the loops have one element width.
+// Same ranking as insert_candidate. Bins are held as acc_t, so the loops have one element width;
+// top2_bins_exact says when every bin is exact in acc_t (D <= 2^24 for float32 and bfloat16).
 template <typename acc_t>
 struct Top2 {
   acc_t* __restrict__ first;
@@ -50,6 +52,11 @@ struct Top2 {
   acc_t* __restrict__ first_bin;
   acc_t* __restrict__ second_bin;
 };
+
+template <typename acc_t>
+bool top2_bins_exact(int64_t D) {
+  return D <= (int64_t(1) << std::numeric_limits<acc_t>::digits);
+}
 
 template <typename acc_t>
 Top2<acc_t> top2_in(acc_t* scratch, int64_t W) {
@@ -107,7 +114,7 @@ inline Top2Pixel<acc_t> top2_pixel(const Top2<acc_t>& top, int64_t x) {
 }
 
 // For one row (b, y): fills values/bins (W x k, descending per pixel) from cost[b, :, y, :].
-// Any k; k = 2 takes select_row_top2.
+// Any k; k = 2 takes select_row_top2 where its bins are exact (top2_bins_exact).
 template <typename scalar_t, typename acc_t>
 void select_row(const scalar_t* cost_row, int64_t D, int64_t plane, int64_t W, int64_t k, acc_t* values, int64_t* bins,
                 int64_t* counts) {
@@ -148,15 +155,15 @@ struct Sizes {
   int64_t B, D, H, W;
 };
 
-// Row buffers of one task: the Top2 arrays for k = 2, else k candidates (value, bin) per pixel.
+// Row buffers of one task: the Top2 arrays (top2), else k candidates (value, bin) per pixel.
 template <typename acc_t>
 struct RowBuffers {
-  RowBuffers(int64_t W, int64_t k)
-      : scratch(k == 2 ? 4 * W : 0),
-        values(k == 2 ? 0 : W * k),
-        probs(k == 2 ? 0 : k),
-        bins(k == 2 ? 0 : W * k),
-        counts(k == 2 ? 0 : W) {}
+  RowBuffers(int64_t W, int64_t k, bool top2)
+      : scratch(top2 ? 4 * W : 0),
+        values(top2 ? 0 : W * k),
+        probs(top2 ? 0 : k),
+        bins(top2 ? 0 : W * k),
+        counts(top2 ? 0 : W) {}
   std::vector<acc_t> scratch, values, probs;
   std::vector<int64_t> bins, counts;
 };
@@ -166,13 +173,14 @@ void topk_soft_argmin_impl(const scalar_t* __restrict__ cost_ptr, const Sizes& s
                            scalar_t* __restrict__ out_ptr) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t D = s.D, H = s.H, W = s.W;
+  const bool top2 = k == 2 && top2_bins_exact<acc_t>(D);
   at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
-    RowBuffers<acc_t> buffers(W, k);
+    RowBuffers<acc_t> buffers(W, k, top2);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / H, y = row % H;
       const scalar_t* cost_row = cost_ptr + (b * D * H + y) * W;
       scalar_t* out = out_ptr + row * W;
-      if (k == 2) {
+      if (top2) {
         const Top2<acc_t> top = top2_in(buffers.scratch.data(), W);
         select_row_top2<scalar_t, acc_t>(cost_row, D, H * W, W, top);
         for (int64_t x = 0; x < W; ++x) out[x] = static_cast<scalar_t>(top2_pixel(top, x).out);
@@ -195,13 +203,14 @@ void topk_soft_argmin_backward_impl(const scalar_t* __restrict__ grad_ptr, const
                                     const Sizes& s, int64_t k, scalar_t* __restrict__ grad_cost_ptr) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t D = s.D, H = s.H, W = s.W;
+  const bool top2 = k == 2 && top2_bins_exact<acc_t>(D);
   at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
-    RowBuffers<acc_t> buffers(W, k);
+    RowBuffers<acc_t> buffers(W, k, top2);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / H, y = row % H;
       const int64_t row_offset = (b * D * H + y) * W;
       const scalar_t* grad = grad_ptr + row * W;
-      if (k == 2) {
+      if (top2) {
         const Top2<acc_t> top = top2_in(buffers.scratch.data(), W);
         select_row_top2<scalar_t, acc_t>(cost_ptr + row_offset, D, H * W, W, top);
         // The row's D planes zeroed (cache-hot, one task per row), then d out / d cost[i_j] =

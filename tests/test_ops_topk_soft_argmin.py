@@ -128,6 +128,19 @@ class TestTopkSoftArgmin:
         clean = FORWARD(sample("random_k2", any_dtype)[0], k)
         assert torch.equal(got[0, 0, 2], clean[0, 0, 2])
 
+    def test_k2_keeps_bins_exact_beyond_2_24_bins_in_float32(self):
+        # float32 holds whole numbers exactly only up to 2^24: kept as floats, bin 2^24 + 1 would
+        # round down to 2^24 (a wrong bin) and bin 2^24 + 3 up to 2^24 + 4 = D (out of range)
+        D = 2**24 + 4
+        cost = torch.zeros(1, D, 1, 1)
+        cost[0, D - 1], cost[0, D - 3] = 1.0, 0.5
+        cost.requires_grad_()
+        out = FORWARD(cost, 2)
+        p = torch.softmax(torch.tensor([1.0, 0.5], dtype=torch.float64), 0)
+        assert out.item() == pytest.approx((p[0] * (D - 1) + p[1] * (D - 3)).item(), rel=1e-6)
+        (grad,) = torch.autograd.grad(out, cost)
+        assert grad.count_nonzero().item() == 2 and grad[0, D - 1].item() != 0 and grad[0, D - 3].item() != 0
+
     def test_returns_empty_output_and_gradient_for_empty_batch(self, any_dtype):
         cost, k = sample("empty_batch", any_dtype, requires_grad=True)
         out = FORWARD(cost, k)

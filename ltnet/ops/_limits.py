@@ -185,15 +185,17 @@ def geometry_target_volume_bytes(
 
 def topk_soft_argmin_bytes(cost: torch.Tensor, k: int, row_buffers: bool = True) -> int:
     """B H W s (out) + a copy of strided cost (B D H W s) + tasks x row buffers: 4 W a for k = 2
-    (the two best values and bins per pixel), else (k W + k) a + (k W + W) 8."""
-    B, _, H, W = cost.shape
+    (the two best values and bins per pixel, while D <= 2^24, or 2^53 for float64, keeps the bins
+    exact in the accumulation type), else (k W + k) a + (k W + W) 8."""
+    B, D, H, W = cost.shape
     s, a = _sizes(cost)
     outputs = B * H * W * s
     if outputs == 0:
         return outputs
     total = outputs + _copy_bytes(cost)
     if row_buffers:
-        per_task = 4 * W * a if k == 2 else (k * W + k) * a + (k * W + W) * INT64_BYTES
+        top2 = k == 2 and D <= 2 ** (53 if a == 8 else 24)
+        per_task = 4 * W * a if top2 else (k * W + k) * a + (k * W + W) * INT64_BYTES
         total += _tasks(B * H) * per_task
     return total
 
