@@ -184,20 +184,25 @@ def geometry_target_volume_bytes(
 
 
 def topk_soft_argmin_bytes(cost: torch.Tensor, k: int, row_buffers: bool = True) -> int:
-    """B H W s (out) + a copy of strided cost (B D H W s) + tasks x ((k W + k + 4 W) a + (k W + W) 8)."""
-    B, _, H, W = cost.shape
+    """B H W s (out) + a copy of strided cost (B D H W s) + tasks x row buffers: 4 W a for k = 2
+    (the two best values and bins per pixel, while D <= 2^24, or 2^53 for float64, keeps the bins
+    exact in the accumulation type), else (k W + k) a + (k W + W) 8."""
+    B, D, H, W = cost.shape
     s, a = _sizes(cost)
     outputs = B * H * W * s
     if outputs == 0:
         return outputs
     total = outputs + _copy_bytes(cost)
     if row_buffers:
-        total += _tasks(B * H) * ((k * W + k + 4 * W) * a + (k * W + W) * INT64_BYTES)
+        top2 = k == 2 and D <= 2 ** (53 if a == 8 else 24)
+        per_task = 4 * W * a if top2 else (k * W + k) * a + (k * W + W) * INT64_BYTES
+        total += _tasks(B * H) * per_task
     return total
 
 
 def forward_warp_bytes(disp: torch.Tensor, to: str, rounding: str, row_buffers: bool = True) -> int:
-    """2 B H W s (warped, valid) + a copy of strided disp (B H W s) + tasks x (W + 1) (a + 8)."""
+    """2 B H W s (warped, valid) + a copy of strided disp (B H W s) + tasks x (8 W + 2 a (2 W + 1)):
+    per source a target column (int64) and a key of 2 a bytes, per target column (and a spare) a key."""
     B, _, H, W = disp.shape
     s, a = _sizes(disp)
     outputs = 2 * B * H * W * s
@@ -205,5 +210,6 @@ def forward_warp_bytes(disp: torch.Tensor, to: str, rounding: str, row_buffers: 
         return outputs
     total = outputs + _copy_bytes(disp)
     if row_buffers:
-        total += _tasks(B * H) * (W + 1) * (a + INT64_BYTES)
+        key = 2 * a  # 64-bit keys for float32 and bfloat16, 128-bit for float64
+        total += _tasks(B * H) * (INT64_BYTES * W + key * (2 * W + 1))
     return total
