@@ -264,6 +264,65 @@ def test_eval_mode_returns_b1hw_disparity():
     assert bool(torch.isfinite(out).all()) and bool((out >= 0).all())
 
 
+class TestForwardViews:
+    def test_final_disparity_is_bit_identical_to_eval_forward(self):
+        model = _small_model().eval()
+        left, right = _pair(shape=(2, 3, 32, 64))
+        with torch.no_grad():
+            views = model.forward_views(left, right)
+            disp = model(left, right)
+        torch.testing.assert_close(views["disp"], disp, atol=0, rtol=0)
+
+    def test_shapes_and_ranges(self):
+        model = _small_model().eval()
+        left, right = _pair(shape=(2, 3, 32, 64))
+        with torch.no_grad():
+            views = model.forward_views(left, right)
+        assert views["disp"].shape == (2, 1, 32, 64)
+        for key in ("disp_left_low", "disp_lrr_low", "disp_right_low", "topk_mass"):
+            assert views[key].shape == (2, 1, 8, 16), key
+        for key in ("disp_left_low", "disp_right_low"):
+            # x4 bins: within [0, max_disp - 4] full-resolution pixels.
+            assert bool((views[key] >= 0).all()) and bool((views[key] <= SMALL_MAX_DISP - 4).all()), key
+        # The top-2 of D = 8 probabilities hold at least 2/8 and at most all of the mass.
+        mass = views["topk_mass"]
+        assert bool((mass >= 2 / 8 - 1e-6).all()) and bool((mass <= 1 + 1e-6).all())
+
+    def test_low_disparities_are_the_lrr_inputs_and_output_times_four(self):
+        model = _small_model().eval()
+        left, right = _pair()
+        seen = {}
+        hook = model.consis_refinement.register_forward_hook(
+            lambda module, args, output: seen.update(left=args[1], right=args[2], lrr=output)
+        )
+        try:
+            with torch.no_grad():
+                views = model.forward_views(left, right)
+        finally:
+            hook.remove()
+        torch.testing.assert_close(views["disp_left_low"], seen["left"] * 4, atol=0, rtol=0)
+        torch.testing.assert_close(views["disp_right_low"], seen["right"] * 4, atol=0, rtol=0)
+        torch.testing.assert_close(views["disp_lrr_low"], seen["lrr"] * 4, atol=0, rtol=0)
+
+    def test_train_mode_lrr_matches_the_training_output(self):
+        model = _small_model().train()
+        twin = copy.deepcopy(model)  # train mode updates BN statistics: one copy per call
+        left, right = _pair(shape=(2, 3, 32, 64))
+        with torch.no_grad():
+            views = model.forward_views(left, right)
+            outputs = twin(left, right)
+        torch.testing.assert_close(views["disp"][:, 0], outputs[0], atol=0, rtol=0)
+        torch.testing.assert_close(views["disp_lrr_low"][:, 0], outputs[1], atol=0, rtol=0)
+
+    def test_gradient_reaches_the_right_view_disparity_path(self):
+        model = _small_model().eval()
+        left, right = _pair()
+        model.forward_views(left, right)["disp_right_low"].sum().backward()
+        # The right disparity depends on the shared hourglass, not on the full-resolution refinement.
+        assert any(p.grad is not None for p in model.hourglass_fusion.parameters())
+        assert all(p.grad is None for p in model.refinement.parameters())
+
+
 def test_backward_reaches_every_used_parameter():
     model = _small_model().train()
     left, right = _pair()

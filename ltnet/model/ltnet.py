@@ -97,7 +97,8 @@ class LTNet(nn.Module):
     output by pixels in a neighbourhood. "nearest" switches at half-integers, which such
     disparities do not hit; prefer it for new training.
 
-    Eval-mode ``forward`` returns the (B, 1, H, W) disparity. Train-mode ``forward`` returns the six
+    Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
+    1/4-resolution disparities of both views. Train-mode ``forward`` returns the six
     predictions of the published model, with its shapes (no channel dimension), all in
     full-resolution pixels: [final (B, H, W), LRR x4 (B, h, w), left 1/8 head x4, left 1/16 head x4,
     right 1/8 head x4, right 1/16 head x4 (each (B, h, w))].
@@ -209,18 +210,15 @@ class LTNet(nn.Module):
             cost = cost.float()
         return self.ops.topk_soft_argmin(cost, TOP_K)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> Union[torch.Tensor, list[torch.Tensor]]:
-        """Estimate the left view's disparity.
-
-        Args:
-            left: (B, 3, H, W) left image, RGB normalised with the ImageNet mean / std; H and W
-                multiples of 32.
-            right: (B, 3, H, W) right image, same normalisation.
+    def _run(self, left: torch.Tensor, right: torch.Tensor, heads: bool) -> dict[str, Any]:
+        """The body shared by :meth:`forward` and :meth:`forward_views`.
 
         Returns:
-            eval mode: (B, 1, H, W) disparity in pixels of the left view, >= 0.
-            train mode: [final (B, H, W), LRR (B, h, w), left 1/8, left 1/16, right 1/8,
-            right 1/16 heads (each (B, h, w))], all in full-resolution pixels.
+            dict: ``disp`` (B, 1, H, W) final left disparity, pixels; ``disp_left``,
+            ``disp_right`` (B, 1, h, w) regressed 1/4 disparities and ``disp_lrr`` (B, 1, h, w)
+            the LRR output, all in 1/4-scale pixels (bins); ``cost_left`` (B, 1, D, h, w) the
+            left 1/4 cost; with ``heads``, ``heads`` the four training-head disparities
+            (B, 1, h, w) in bins: left 1/8, left 1/16, right 1/8, right 1/16.
         """
         _check_pair(left, right, self.max_disp)
         ops = self.ops
@@ -250,17 +248,76 @@ class LTNet(nn.Module):
         weights = torch.softmax(self.spx(spx), dim=1)
         disp_up = context_upsample(disp_lrr, weights) * COST_SCALE
         disp = self.refinement(disp_up, left, right)
-        if not self.training:
-            return disp
+        out: dict[str, Any] = {
+            "disp": disp,
+            "disp_left": disp_left,
+            "disp_right": disp_right,
+            "disp_lrr": disp_lrr,
+            "cost_left": cost_left,
+        }
+        if heads:
+            out["heads"] = [
+                self._regress(self.mid_8x(volume_8_left)),
+                self._regress(self.mid_16x(volume_16_left)),
+                self._regress(self.mid_8x(volume_8_right)),
+                self._regress(self.mid_16x(volume_16_right)),
+            ]
+        return out
 
-        heads = [
-            self._regress(self.mid_8x(volume_8_left)),
-            self._regress(self.mid_16x(volume_16_left)),
-            self._regress(self.mid_8x(volume_8_right)),
-            self._regress(self.mid_16x(volume_16_right)),
-        ]
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> Union[torch.Tensor, list[torch.Tensor]]:
+        """Estimate the left view's disparity.
+
+        Args:
+            left: (B, 3, H, W) left image, RGB normalised with the ImageNet mean / std; H and W
+                multiples of 32.
+            right: (B, 3, H, W) right image, same normalisation.
+
+        Returns:
+            eval mode: (B, 1, H, W) disparity in pixels of the left view, >= 0.
+            train mode: [final (B, H, W), LRR (B, h, w), left 1/8, left 1/16, right 1/8,
+            right 1/16 heads (each (B, h, w))], all in full-resolution pixels.
+        """
+        out = self._run(left, right, heads=self.training)
+        if not self.training:
+            return out["disp"]
         # The published training outputs carry no channel dimension.
-        return [disp.squeeze(1), disp_lrr.squeeze(1) * COST_SCALE] + [h.squeeze(1) * COST_SCALE for h in heads]
+        return [out["disp"].squeeze(1), out["disp_lrr"].squeeze(1) * COST_SCALE] + [
+            h.squeeze(1) * COST_SCALE for h in out["heads"]
+        ]
+
+    def forward_views(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The final left disparity together with the 1/4-resolution disparities of both views.
+
+        For self-supervised losses that need the right view's disparity too (test-time
+        adaptation, :mod:`ltnet.train.adapt`). Runs the same computation as :meth:`forward`
+        (``disp`` is bit-identical to its eval output) without the training heads, in either
+        mode; in train mode BatchNorm updates its running statistics as usual.
+
+        Args:
+            left: (B, 3, H, W) left image, as for :meth:`forward`.
+            right: (B, 3, H, W) right image, as for :meth:`forward`.
+
+        Returns:
+            dict of tensors, all disparities in full-resolution pixels of their own view, >= 0:
+
+            - ``disp``: (B, 1, H, W) final left disparity (what eval-mode ``forward`` returns);
+            - ``disp_left_low``: (B, 1, H/4, W/4) left disparity regressed from the 1/4 cost;
+            - ``disp_lrr_low``: (B, 1, H/4, W/4) the same after the left-right refinement;
+            - ``disp_right_low``: (B, 1, H/4, W/4) right view's disparity (a right pixel at x
+              sees the point the left image shows at x + d);
+            - ``topk_mass``: (B, 1, H/4, W/4) in [0, 1], the softmax probability of the left
+              cost over all D bins that falls on the top-k bins the regression uses (a
+              confidence cue: near 1 where the cost has one clear peak).
+        """
+        out = self._run(left, right, heads=False)
+        probability = torch.softmax(out["cost_left"].squeeze(1).float(), dim=1)
+        return {
+            "disp": out["disp"],
+            "disp_left_low": out["disp_left"] * COST_SCALE,
+            "disp_lrr_low": out["disp_lrr"] * COST_SCALE,
+            "disp_right_low": out["disp_right"] * COST_SCALE,
+            "topk_mass": probability.topk(TOP_K, dim=1).values.sum(dim=1, keepdim=True),
+        }
 
     # -- checkpoints ---------------------------------------------------------------------------
 
