@@ -17,6 +17,7 @@ from ltnet.train.photometric import (
     SelfSupervisedLoss,
     anchor_loss,
     auto_mask,
+    background_fill,
     edge_aware_smoothness,
     left_right_consistency,
     masked_mean,
@@ -331,6 +332,28 @@ class TestConsistencyAndAnchors:
         value.backward()
         assert float(value.detach()) == 0.0 and disp.grad is not None
 
+    def test_background_fill_takes_the_smaller_nearest_visible_disparity(self):
+        disp = torch.tensor([[9.0, 2.0, 9.0, 9.0, 5.0, 9.0], [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]]).view(1, 1, 2, 6)
+        visible = torch.tensor([[False, True, False, False, True, False], [False] * 6]).view(1, 1, 2, 6)
+        filled = background_fill(disp, visible)
+        # Row 0: the ends have one side only; between 2 and 5 the smaller wins.
+        assert filled[0, 0, 0].tolist() == [2.0, 2.0, 2.0, 2.0, 5.0, 5.0]
+        assert bool(torch.isnan(filled[0, 0, 1]).all())  # nothing visible on row 1
+
+    def test_fill_term_pulls_dropped_pixels_to_the_background(self):
+        # Columns 0..2 match outside the image (x - d < 0) and are dropped; their fill is the
+        # first kept disparity to their right, 1.
+        disp = row([2.5, 3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0]).repeat(1, 1, 4, 1).requires_grad_()
+        image = torch.rand(1, 3, 4, 8, generator=torch.Generator().manual_seed(0))
+        loss = SelfSupervisedLoss(photometric=0.0, photometric_right=0.0, smoothness=0.0, fill=1.0,
+                                  alpha=0.0, occlusion="none")
+        total, parts = loss(image, image, disp)
+        # Smooth-L1 of 1.5 (-> 1.0) and twice 2 (-> 1.5), averaged over the dropped pixels.
+        assert parts["fill"] == pytest.approx((1.0 + 1.5 + 1.5) / 3)
+        total.backward()
+        assert bool((disp.grad[..., :3] > 0).all())
+        assert float(disp.grad[..., 3:].abs().max()) == 0.0
+
     def test_masked_mean_of_an_empty_mask_is_zero(self):
         value = torch.ones(1, 1, 2, 2, requires_grad=True)
         mean = masked_mean(value, torch.zeros(1, 1, 2, 2, dtype=torch.bool))
@@ -432,6 +455,8 @@ class TestBadInput:
             edge_aware_smoothness(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 8))
         with pytest.raises(ValueError, match="left_right_consistency: disp_right must have the batch and size"):
             left_right_consistency(torch.zeros(1, 1, 8, 8), torch.zeros(2, 1, 8, 8))
+        with pytest.raises(ValueError, match="background_fill: visible must have the shape of disp"):
+            background_fill(torch.zeros(1, 1, 8, 8), torch.zeros(1, 1, 8, 4, dtype=torch.bool))
         with pytest.raises(ValueError, match="anchor_loss: anchor must have the batch and size of disp"):
             anchor_loss(torch.zeros(1, 1, 8, 8), torch.zeros(1, 1, 9, 8))
 

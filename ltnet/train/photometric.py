@@ -52,6 +52,7 @@ __all__ = [
     "auto_mask",
     "edge_aware_smoothness",
     "left_right_consistency",
+    "background_fill",
     "anchor_loss",
     "masked_mean",
     "SelfSupervisedLoss",
@@ -301,7 +302,8 @@ def non_occluded_mask(
 
             other = "right" if view == "left" else "left"
             nearest, _ = forward_warp(disp.contiguous(), to=other, rounding="nearest")
-            column = torch.floor(position + 0.5).clamp(0, width - 1).long()
+            # Non-finite disparities (diverged weights) match nowhere: column 0, and not inside.
+            column = torch.where(inside, torch.floor(position + 0.5), torch.zeros_like(position)).long()
             seen = torch.gather(nearest, 3, column)
         return inside & (seen <= disp + tolerance)
 
@@ -439,6 +441,39 @@ def left_right_consistency(
         return masked_mean((disp_left - sampled).abs(), in_bounds)
 
 
+def background_fill(disp: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+    """Each pixel's disparity as filled from the visible pixels of its row: the smaller of the
+    nearest visible disparities to its left and to its right (one side where the other has
+    none). Occluded surfaces are the farther ones (smaller disparity), so this is the classic
+    background fill of stereo post-processing (the SGBM baseline of ``bench.accuracy`` uses it).
+
+    Args:
+        disp: (B, 1, H, W) disparity, pixels.
+        visible: (B, 1, H, W) bool, the pixels to fill from.
+
+    Returns:
+        (B, 1, H, W), no gradient: ``disp`` itself at visible pixels, the fill elsewhere, and
+        NaN on rows with no visible pixel.
+    """
+    fn = "background_fill"
+    _check_image(fn, "disp", disp, channels=1)
+    if not isinstance(visible, torch.Tensor) or visible.shape != disp.shape:
+        shape = tuple(visible.shape) if isinstance(visible, torch.Tensor) else type(visible).__name__
+        raise ValueError(f"{fn}: visible must have the shape of disp {tuple(disp.shape)}, got {shape}")
+    with torch.no_grad():
+        disp, visible = disp.detach(), visible.bool()
+        width = disp.shape[-1]
+        columns = torch.arange(width, device=disp.device).expand_as(disp)
+        # Index of the nearest visible pixel at or before / at or after each column (-1 / W: none).
+        before = torch.where(visible, columns, torch.full_like(columns, -1)).cummax(dim=3).values
+        after = torch.where(visible, columns, torch.full_like(columns, width)).flip(3).cummin(dim=3).values.flip(3)
+        inf = torch.full_like(disp, math.inf)
+        from_left = torch.where(before >= 0, torch.gather(disp, 3, before.clamp(min=0)), inf)
+        from_right = torch.where(after < width, torch.gather(disp, 3, after.clamp(max=width - 1)), inf)
+        filled = torch.minimum(from_left, from_right)
+        return torch.where(torch.isfinite(filled), filled, torch.full_like(disp, math.nan))
+
+
 def anchor_loss(disp: torch.Tensor, anchor: torch.Tensor, beta: float = SMOOTH_L1_BETA) -> torch.Tensor:
     """Smooth-L1 to sparse anchor disparities (e.g. SGBM's that pass a left-right check).
 
@@ -470,12 +505,13 @@ class SelfSupervisedLoss:
     """The weighted self-supervised loss of one stereo pair.
 
     ``total = photometric * P_left + photometric_right * P_right + smoothness * S
-    + consistency * LR + anchors * A``, where P_view is the photometric error of the view's
-    reconstruction averaged over its kept pixels (match inside the image, not occluded
+    + consistency * LR + anchors * A + fill * F``, where P_view is the photometric error of the
+    view's reconstruction averaged over its kept pixels (match inside the image, not occluded
     (``occlusion``), explained better than by no warp (``auto_mask``)), S the edge-aware
     smoothness (of each disparity given), LR the left-right consistency on the kept left
-    pixels and A the smooth-L1 to the anchors. Terms whose input is missing (no right
-    disparity, no anchors) are skipped.
+    pixels, A the smooth-L1 to the anchors and F the smooth-L1 of the dropped left pixels to
+    the background fill of the kept ones. Terms whose input is missing (no right disparity, no
+    anchors) are skipped.
 
     Attributes:
         photometric: weight of the left view's reconstruction error. Default: 1.
@@ -484,6 +520,9 @@ class SelfSupervisedLoss:
         consistency: weight of the left-right consistency, per pixel (needs ``disp_right``).
             Default: 0.
         anchors: weight of the anchor term, per pixel (needs ``anchor``). Default: 0.
+        fill: weight of the smooth-L1 pull of the left pixels the photometric term drops
+            (occluded, match outside the image, auto-masked) towards :func:`background_fill`
+            of the kept ones, per pixel. Default: 0.
         alpha: SSIM share of the photometric error. Default: 0.85.
         occlusion: "warp" (mask from each view's own disparity), "other_view" (from the
             other view's disparity, needs ``disp_right``; falls back to "warp" without it) or
@@ -495,7 +534,8 @@ class SelfSupervisedLoss:
     [0, 1], disparities (B, 1, H, W) in pixels of their own view, anchor (B, 1, H, W) with
     non-finite values where there is none. Returns ``(total, parts)``: the scalar to minimise
     and a dict of floats (detached, for logging): each weighted term's unweighted value
-    (``photometric``, ``photometric_right``, ``smoothness``, ``consistency``, ``anchors``),
+    (``photometric``, ``photometric_right``, ``smoothness``, ``consistency``, ``anchors``,
+    ``fill``),
     ``kept`` (the fraction of left pixels in the photometric term) and ``total``.
     """
 
@@ -504,13 +544,14 @@ class SelfSupervisedLoss:
     smoothness: float = 1e-3
     consistency: float = 0.0
     anchors: float = 0.0
+    fill: float = 0.0
     alpha: float = PHOTOMETRIC_ALPHA
     occlusion: str = "warp"
     occlusion_tolerance: float = OCCLUSION_TOLERANCE_PX
     auto_mask: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("photometric", "photometric_right", "smoothness", "consistency", "anchors"):
+        for name in ("photometric", "photometric_right", "smoothness", "consistency", "anchors", "fill"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"SelfSupervisedLoss: {name} must be a finite weight >= 0, got {value!r}")
@@ -608,5 +649,10 @@ class SelfSupervisedLoss:
                 add("consistency", self.consistency, left_right_consistency(disp, disp_right, mask_left))
             if anchor is not None and self.anchors > 0:
                 add("anchors", self.anchors, anchor_loss(disp, anchor))
+            if self.fill > 0:
+                # The pixels the photometric term cannot see, pulled to the background fill.
+                target = background_fill(disp, mask_left)
+                target = torch.where(mask_left, torch.full_like(target, math.nan), target)
+                add("fill", self.fill, anchor_loss(disp, target))
             parts["total"] = float(total.detach())
             return total, parts
