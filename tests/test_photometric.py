@@ -18,6 +18,7 @@ from ltnet.train.photometric import (
     anchor_loss,
     auto_mask,
     background_fill,
+    consistent_mask,
     edge_aware_smoothness,
     left_right_consistency,
     masked_mean,
@@ -265,6 +266,26 @@ class TestNonOccludedMask:
         assert not non_occluded_mask(disp).requires_grad
 
 
+class TestConsistentMask:
+    def test_flags_a_foreground_spread_over_the_occluded_background(self):
+        rows = TestNonOccludedMask
+        # The left disparity spreads the foreground (5) over the background columns 3..5 it
+        # hides in the right view; those columns map to right columns -2..0 (3, 4 outside) and
+        # 5 maps to 0, where the right view sees the background (2): 3 px apart.
+        fattened = list(rows.DISP_LEFT)
+        fattened[3:6] = [5, 5, 5]
+        mask = consistent_mask(row(fattened), row(rows.DISP_RIGHT))
+        assert mask.flatten().tolist() == [False, False, True, False, False, False] + [True] * 6
+        # The one-sided test of non_occluded_mask does not catch it (the right view's 2 is not nearer).
+        assert non_occluded_mask(row(fattened), row(rows.DISP_RIGHT))[..., 5].item()
+
+    def test_tolerance_bounds_the_difference_both_ways(self):
+        disp = torch.full((1, 1, 2, 16), 4.0)
+        for other, expected in ((5.5, True), (2.5, True), (6.5, False), (1.5, False)):
+            mask = consistent_mask(disp, torch.full_like(disp, other), tolerance=2.0)
+            assert bool(mask[..., 4:].all()) is expected and not mask[..., :4].any()
+
+
 class TestWindowInside:
     def test_erodes_next_to_outside_pixels_only(self):
         inside = torch.tensor([[False, True, True, True, True]]).view(1, 1, 1, 5)
@@ -445,6 +466,8 @@ class TestBadInput:
             non_occluded_mask(disp, torch.zeros(1, 1, 8, 4))
         with pytest.raises(ValueError, match="non_occluded_mask: tolerance must be >= 0"):
             non_occluded_mask(disp, tolerance=-1.0)
+        with pytest.raises(ValueError, match="consistent_mask: disp_other must have the batch and size of disp"):
+            consistent_mask(disp, torch.zeros(1, 1, 4, 8))
         with pytest.raises(ValueError, match="auto_mask: source must have the shape of target"):
             auto_mask(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 4, 8))
 

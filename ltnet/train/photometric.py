@@ -48,6 +48,7 @@ __all__ = [
     "ssim_dissimilarity",
     "photometric_error",
     "non_occluded_mask",
+    "consistent_mask",
     "window_inside",
     "auto_mask",
     "edge_aware_smoothness",
@@ -72,7 +73,10 @@ SSIM_WINDOW = 3
 OCCLUSION_TOLERANCE_PX = 1.0
 # Which occlusion mask the loss applies: none, from the view's own disparity (forward warp), or
 # from the other view's disparity (sampled at the match).
-OCCLUSION_MODES = ("none", "warp", "other_view")
+OCCLUSION_MODES = ("none", "warp", "other_view", "lr_check")
+# Two views' disparities count as consistent within this many pixels: the right one comes from
+# the 1/4-resolution cost and is upsampled, so it is off by a pixel or so where both are right.
+LR_CHECK_TOLERANCE_PX = 2.0
 # Keeps the mean-normalisation of the smoothness term finite on an all-zero disparity.
 SMOOTHNESS_EPS = 1e-7
 
@@ -308,6 +312,45 @@ def non_occluded_mask(
         return inside & (seen <= disp + tolerance)
 
 
+def consistent_mask(
+    disp: torch.Tensor,
+    disp_other: torch.Tensor,
+    view: str = "left",
+    tolerance: float = LR_CHECK_TOLERANCE_PX,
+) -> torch.Tensor:
+    """The left-right check: pixels of ``view`` whose disparity the other view confirms.
+
+    A pixel passes when the other view's disparity at its match (bilinearly sampled) is within
+    ``tolerance`` of its own, in either direction. Besides occlusions (the other view sees a
+    nearer surface, as in :func:`non_occluded_mask` with ``disp_other``) this catches a
+    foreground disparity spread over the occluded background next to it: at the match the other
+    view sees that background, farther. Pixels whose match leaves the image fail.
+
+    Args:
+        disp: (B, 1, H, W) disparity of ``view``, pixels.
+        disp_other: (B, 1, H, W) disparity of the other view, pixels.
+        view: "left" or "right", whose disparity ``disp`` is. Default: "left".
+        tolerance: pixels, >= 0. Default: 2.
+
+    Returns:
+        (B, 1, H, W) bool, no gradient.
+
+    Raises:
+        ValueError: a shape is wrong, the sizes differ, ``view`` is unknown or tolerance < 0.
+    """
+    fn = "consistent_mask"
+    _check_image(fn, "disp", disp, channels=1)
+    _check_image(fn, "disp_other", disp_other, channels=1)
+    _check_same_size(fn, "disp_other", disp_other, "disp", disp)
+    _check_view(fn, "view", view)
+    if not tolerance >= 0:
+        raise ValueError(f"{fn}: tolerance must be >= 0, got {tolerance}")
+    with torch.no_grad(), _no_autocast(disp.device):
+        (disp,) = _promote(disp.detach())
+        seen, inside = reconstruct(disp_other.detach(), disp, to=view)
+        return inside & ((seen - disp).abs() <= tolerance)
+
+
 def window_inside(in_bounds: torch.Tensor) -> torch.Tensor:
     """Pixels whose whole SSIM window (3 x 3) has its match inside the source image.
 
@@ -525,9 +568,11 @@ class SelfSupervisedLoss:
             of the kept ones, per pixel. Default: 0.
         alpha: SSIM share of the photometric error. Default: 0.85.
         occlusion: "warp" (mask from each view's own disparity), "other_view" (from the
-            other view's disparity, needs ``disp_right``; falls back to "warp" without it) or
-            "none". Default: "warp".
+            other view's disparity, needs ``disp_right``), "lr_check" ("warp" and the two-sided
+            :func:`consistent_mask` with the other view's disparity) or "none"; without
+            ``disp_right`` the last two fall back to "warp". Default: "warp".
         occlusion_tolerance: pixels, see :func:`non_occluded_mask`. Default: 1.
+        lr_check_tolerance: pixels, see :func:`consistent_mask`. Default: 2.
         auto_mask: apply :func:`auto_mask`. Default: False.
 
     Call with ``(left, right, disp, disp_right=None, anchor=None)``: images (B, 3, H, W) in
@@ -548,6 +593,7 @@ class SelfSupervisedLoss:
     alpha: float = PHOTOMETRIC_ALPHA
     occlusion: str = "warp"
     occlusion_tolerance: float = OCCLUSION_TOLERANCE_PX
+    lr_check_tolerance: float = LR_CHECK_TOLERANCE_PX
     auto_mask: bool = False
 
     def __post_init__(self) -> None:
@@ -559,8 +605,9 @@ class SelfSupervisedLoss:
             raise ValueError(f"SelfSupervisedLoss: alpha must be in [0, 1], got {self.alpha}")
         if self.occlusion not in OCCLUSION_MODES:
             raise ValueError(f"SelfSupervisedLoss: occlusion must be one of {OCCLUSION_MODES}, got {self.occlusion!r}")
-        if not self.occlusion_tolerance >= 0:
-            raise ValueError(f"SelfSupervisedLoss: occlusion_tolerance must be >= 0, got {self.occlusion_tolerance}")
+        for name in ("occlusion_tolerance", "lr_check_tolerance"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"SelfSupervisedLoss: {name} must be >= 0, got {getattr(self, name)}")
 
     def view_mask(
         self,
@@ -589,6 +636,8 @@ class SelfSupervisedLoss:
         if self.occlusion != "none":
             other = disp_other if self.occlusion == "other_view" else None
             mask = mask & non_occluded_mask(disp, other, view, self.occlusion_tolerance)
+            if self.occlusion == "lr_check" and disp_other is not None:
+                mask = mask & consistent_mask(disp, disp_other, view, self.lr_check_tolerance)
         if self.auto_mask:
             mask = mask & auto_mask(target, reconstruction, source, self.alpha)
         return mask
