@@ -10,7 +10,7 @@ import torch
 
 from ltnet.inference import _fill_network_input
 from ltnet.model import LTNet
-from ltnet.train.adapt import PARAMETER_SETS, adapt_to_pair, prepare_pair
+from ltnet.train.adapt import PARAMETER_SETS, adapt_to_pair, prepare_pair, sgbm_anchors
 from ltnet.train.photometric import SelfSupervisedLoss
 
 MAX_DISP = 32
@@ -157,6 +157,23 @@ def test_anchors_pull_the_disparity_towards_them(model, pair):
     assert result.record.parts[-1]["anchors"] < result.record.parts[0]["anchors"]
 
 
+def test_sgbm_anchors_are_sparse_and_near_the_true_disparity(pair):
+    left, right = pair
+    anchors = sgbm_anchors(left, right, torch.full((1, 1, HEIGHT, WIDTH), 10.0))
+    assert anchors.shape == (1, 1, HEIGHT, WIDTH) and anchors.dtype == torch.float32
+    found = torch.isfinite(anchors)
+    # The search range is 16 (10 x 1.2 rounded up): SGBM leaves the first 16 columns empty.
+    assert not found[..., :16].any() and found.any()
+    assert float((anchors[found] - TRUE_DISP).abs().median()) < 1.0
+
+
+def test_default_sgbm_anchors_enter_the_loss(model, pair):
+    result = adapt_to_pair(model, *pair, steps=2, lr=1e-4, precision="fp32")
+    assert "anchors" in result.record.parts[0]
+    off = adapt_to_pair(model, *pair, steps=1, lr=1e-4, precision="fp32", anchor=None)
+    assert "anchors" not in off.record.parts[0]
+
+
 def test_bf16_runs_and_stays_finite(model, pair):
     result = adapt_to_pair(model, *pair, steps=2, lr=1e-4, precision="bf16")
     assert result.disp.dtype == torch.float32 and bool(torch.isfinite(result.disp).all())
@@ -188,6 +205,8 @@ class TestBadInput:
             adapt_to_pair(model, *pair, parameters="backbone", steps=0)
         with pytest.raises(ValueError, match="adapt_to_pair: weight_change_penalty must be"):
             adapt_to_pair(model, *pair, weight_change_penalty=-1.0)
+        with pytest.raises(ValueError, match="adapt_to_pair: anchor must be a tensor, 'sgbm' or None"):
+            adapt_to_pair(model, *pair, steps=0, anchor="census")
         with pytest.raises(ValueError, match=r"adapt_to_pair: anchor must be \(B, 1, H, W\)"):
             adapt_to_pair(model, *pair, steps=0, anchor=torch.zeros(1, 1, 8, 8))
         with pytest.raises(TypeError, match="adapt_to_pair: model must be an LTNet"):

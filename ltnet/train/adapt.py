@@ -52,6 +52,7 @@ __all__ = [
     "AdaptationResult",
     "adapt_to_pair",
     "prepare_pair",
+    "sgbm_anchors",
 ]
 
 # Which LTNet modules adapt, by name (the state_dict prefixes). Frozen modules before the first
@@ -74,6 +75,15 @@ DEFAULT_STEPS = 30
 DEFAULT_LR = 5e-5
 DEFAULT_PRECISION = "bf16"
 DEFAULT_PARAMETERS = "all"
+# Weight of the SGBM anchors in the default loss (smooth-L1 per anchored pixel).
+DEFAULT_ANCHOR_WEIGHT = 0.1
+# anchor="sgbm": SGBM's search range is this quantile of the starting prediction times the
+# margin, rounded up to SGBM's multiple.
+SGBM_ANCHOR = "sgbm"
+DEFAULT_ANCHOR = SGBM_ANCHOR
+ANCHOR_RANGE_QUANTILE = 0.995
+ANCHOR_RANGE_MARGIN = 1.2
+SGBM_RANGE_MULTIPLE = 16
 # Right-view disparities come at 1/4 resolution; upsampled like this to full resolution.
 _RIGHT_UPSAMPLE_MODE = "bilinear"
 # Inputs may exceed [0, 1] by float rounding of a conversion, not more.
@@ -82,7 +92,7 @@ _RANGE_SLACK = 1e-3
 
 def default_loss() -> SelfSupervisedLoss:
     """The loss :func:`adapt_to_pair` uses when none is given (chosen by ``bench.adapt``)."""
-    return SelfSupervisedLoss()
+    return SelfSupervisedLoss(anchors=DEFAULT_ANCHOR_WEIGHT)
 
 
 @dataclass
@@ -201,6 +211,32 @@ def prepare_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> tupl
 # -------------------------------------------------------------------------------- parameters
 
 
+def sgbm_anchors(left: torch.Tensor, right: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+    """Sparse anchors from OpenCV StereoSGBM: its disparities that pass a left-right check.
+
+    The search range comes from the network's own starting prediction (its high percentile,
+    with a margin, rounded up to SGBM's multiple of 16): SGBM leaves the first ``range``
+    columns empty, so a range far above the scene's disparities costs anchors.
+
+    Args:
+        left: (B, 3, H, W) RGB in [0, 1].
+        right: (B, 3, H, W) RGB in [0, 1].
+        start: (B, 1, H, W) the starting disparity estimate, pixels.
+
+    Returns:
+        (B, 1, H, W) float32 anchors in pixels, inf where SGBM or its check fails.
+    """
+    from .distill import sgbm_disparity
+
+    anchors = []
+    for b in range(left.shape[0]):
+        high = float(torch.quantile(start[b].float().flatten(), ANCHOR_RANGE_QUANTILE))
+        search = max(SGBM_RANGE_MULTIPLE, math.ceil(high * ANCHOR_RANGE_MARGIN / SGBM_RANGE_MULTIPLE) * SGBM_RANGE_MULTIPLE)
+        images = [(image[b].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy() for image in (left, right)]
+        anchors.append(torch.from_numpy(sgbm_disparity(images[0], images[1], search)))
+    return torch.stack(anchors)[:, None].to(left.device)
+
+
 def _select_parameters(model: nn.Module, parameters: str) -> list[nn.Parameter]:
     """Turn gradients on for the set's parameters and off for the others; return the former."""
     if parameters not in PARAMETER_SETS:
@@ -232,7 +268,7 @@ def adapt_to_pair(
     parameters: str = DEFAULT_PARAMETERS,
     weight_change_penalty: float = 0.0,
     guard: bool = True,
-    anchor: torch.Tensor | None = None,
+    anchor: torch.Tensor | str | None = DEFAULT_ANCHOR,
     optimize: bool = True,
     callback: Callable[[int, torch.Tensor, float], None] | None = None,
 ) -> AdaptationResult:
@@ -258,9 +294,10 @@ def adapt_to_pair(
             ``lambda * sum((w - w_start)^2)`` over the adapted parameters, >= 0. Default: 0.
         guard: return the weights with the lowest check measure among all steps (see the module
             docstring); False returns the last weights. Default: True.
-        anchor: (B, 1, H, W) sparse anchor disparities in pixels at the input size, non-finite
-            where there is none (e.g. :func:`ltnet.train.distill.sgbm_disparity` with its
-            left-right check); used by the loss's ``anchors`` term. Default: None.
+        anchor: sparse anchor disparities for the loss's ``anchors`` term: a (B, 1, H, W)
+            tensor in pixels at the input size, non-finite where there is none; "sgbm" for
+            :func:`sgbm_anchors` of the pair (computed once, from the starting prediction's
+            range); or None. Default: "sgbm".
         optimize: adapt a copy with the BatchNorms folded into the convolutions and
             channels-last weights (:func:`ltnet.model.optimize.optimize_for_inference`, fp32
             weights): the same function of the input, about 1.5x faster per step, but the
@@ -295,7 +332,12 @@ def adapt_to_pair(
     if not isinstance(loss, SelfSupervisedLoss):
         raise TypeError(f"{fn}: loss must be a SelfSupervisedLoss, got {type(loss).__name__}")
     batch, _, height, width = left.shape
-    if anchor is not None:
+    if isinstance(anchor, str):
+        if anchor != SGBM_ANCHOR:
+            raise ValueError(f"{fn}: anchor must be a tensor, {SGBM_ANCHOR!r} or None, got {anchor!r}")
+        if loss.anchors == 0:
+            anchor = None  # the loss would not use them: skip SGBM
+    elif anchor is not None:
         if not isinstance(anchor, torch.Tensor) or anchor.shape != (batch, 1, height, width):
             shape = tuple(anchor.shape) if isinstance(anchor, torch.Tensor) else type(anchor).__name__
             raise ValueError(f"{fn}: anchor must be (B, 1, H, W) = {(batch, 1, height, width)}, got {shape}")
@@ -362,6 +404,8 @@ def adapt_to_pair(
         step_start = time.perf_counter()
         disp, disp_right = predict()
         consider(step, disp, disp_right)
+        if isinstance(anchor, str):
+            anchor = sgbm_anchors(left, right, disp.detach())
         total, parts = loss(left, right, disp, disp_right, anchor)
         if start_weights is not None:
             change = sum(((p - p0) ** 2).sum() for p, p0 in zip(trainable, start_weights))
