@@ -35,13 +35,14 @@ import cv2
 import numpy as np
 import torch
 
-from ltnet.inference import load_demo_pair, load_model
+from ltnet.io.demo import load_demo_pair
+from ltnet.model import load_model
 from ltnet.metrics import disparity_metrics
 from ltnet.train.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
 from ltnet.train.distill import sgbm_disparity
 
 from ._timing import machine_info, print_table, write_json
-from .accuracy import fill_from_background
+from .validation import fill_from_background
 
 SHARED = Path(os.environ.get("LTNET_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 TEDDY = SHARED / "data" / "samples" / "middlebury2003" / "teddy"

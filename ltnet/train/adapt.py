@@ -36,8 +36,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ltnet.model.ltnet import COST_SCALE, SIZE_MULTIPLE
-from ltnet.model.optimize import PRECISIONS
+from ltnet.model.constants import COST_SCALE, IMAGENET_MEAN, IMAGENET_STD, PRECISIONS, pad_to_network
 
 from .photometric import SelfSupervisedLoss, masked_mean, photometric_error, reconstruct
 
@@ -176,14 +175,6 @@ def _check_images(left: object, right: object) -> None:
         raise ValueError(f"{fn}: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}")
 
 
-def _padded_size(height: int, width: int, max_disp: int) -> tuple[int, int]:
-    """Multiples of 32, and at least max_disp wide (as StereoMatcher.padded_size)."""
-    def up(value: int) -> int:
-        return -(-value // SIZE_MULTIPLE) * SIZE_MULTIPLE
-
-    return up(height), max(up(width), max_disp)
-
-
 def prepare_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input for a pair: ImageNet-normalised, padded right and bottom by
     replicating the border (what :meth:`ltnet.inference.StereoMatcher.compute` feeds it).
@@ -196,16 +187,9 @@ def prepare_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> tupl
     Returns:
         (left, right), each (B, 3, Hp, Wp) float32, Hp and Wp multiples of 32.
     """
-    from ltnet.inference import IMAGENET_MEAN, IMAGENET_STD
-
-    height, width = left.shape[-2:]
-    padded_height, padded_width = _padded_size(height, width, max_disp)
     mean = torch.tensor(IMAGENET_MEAN, device=left.device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=left.device).view(1, 3, 1, 1)
-    padding = (0, padded_width - width, 0, padded_height - height)
-    return tuple(
-        (F.pad(image.float(), padding, mode="replicate") - mean) / std for image in (left, right)
-    )
+    return tuple(pad_to_network((image.float() - mean) / std, max_disp) for image in (left, right))
 
 
 # -------------------------------------------------------------------------------- parameters
