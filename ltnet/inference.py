@@ -132,6 +132,14 @@ class StereoMatcher:
         optimize: run the optimised copy of the model (same disparities up to float rounding:
             ~1e-4 px in fp32). False runs :attr:`model` itself. A model without convolutions
             (a stand-in) always runs as given. Default: True.
+        adapt_steps: test-time adaptation: before predicting a pair, this many self-supervised
+            Adam steps on the pair itself (:func:`ltnet.train.adapt.adapt_to_pair`: photometric
+            reconstruction of each view from the other, BatchNorm frozen, the best weights by
+            the photometric check kept), starting from :attr:`model` for every new pair. 0: none.
+            Each step costs about two forward passes (``docs/adaptation.md``). Default: 0.
+        adapt_carry: for a stream: start each pair's adaptation from the weights the previous
+            pair ended with (MADNet's online adaptation) instead of from :attr:`model`;
+            :meth:`reset` goes back to :attr:`model`. Default: False.
 
     Attributes:
         model: the underlying :class:`ltnet.model.LTNet` (eval mode) with the weights as loaded.
@@ -160,9 +168,12 @@ class StereoMatcher:
         precision: str = "fp32",
         threads: int | None = None,
         optimize: bool = True,
+        adapt_steps: int = 0,
+        adapt_carry: bool = False,
     ) -> None:
         max_disp = check_max_disp("StereoMatcher", max_disp)
         self._set_options(precision, threads, optimize)
+        self._set_adaptation(adapt_steps, adapt_carry)
         self.trained = weights is not None or default_weights_available()
         self.model = load_model(weights, max_disp=max_disp)
         self.max_disp = max_disp
@@ -197,6 +208,7 @@ class StereoMatcher:
         matcher = cls.__new__(cls)
         matcher.max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
         matcher._set_options(precision, threads, optimize)
+        matcher._set_adaptation(0, False)
         matcher.trained = True
         matcher.model = model.eval()
         matcher._init_runtime()
@@ -216,6 +228,16 @@ class StereoMatcher:
         self.precision = precision
         self.threads = threads
         self.optimize = optimize
+
+    def _set_adaptation(self, steps: int, carry: bool) -> None:
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValueError(f"StereoMatcher: adapt_steps must be an int >= 0, got {steps!r}")
+        if not isinstance(carry, bool):
+            raise TypeError(f"StereoMatcher: adapt_carry must be a bool, got {type(carry).__name__}")
+        self.adapt_steps = int(steps)
+        self.adapt_carry = carry
+        self.last_adaptation = None  # the AdaptationRecord of the last adapted pair
+        self._adapted: nn.Module | None = None  # the carried weights (adapt_carry)
 
     def _init_runtime(self) -> None:
         # Derived state, rebuilt on demand: the network that runs (with what it was built from)
@@ -239,7 +261,7 @@ class StereoMatcher:
     def __repr__(self) -> str:
         return (
             f"StereoMatcher(max_disp={self.max_disp}, precision={self.precision!r}, "
-            f"threads={self.threads}, optimize={self.optimize}, trained={self.trained})"
+            f"threads={self.threads}, optimize={self.optimize}, adapt_steps={self.adapt_steps}, trained={self.trained})"
         )
 
     @property
@@ -265,6 +287,25 @@ class StereoMatcher:
         :attr:`model` (needed after changing its weights in place)."""
         with self._lock:
             self._network = self._network_source = self._inputs = None
+            self._adapted = None
+
+    def _compute_adapted(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> np.ndarray:
+        """:meth:`compute` with test-time adaptation (``adapt_steps`` > 0)."""
+        from .train.adapt import adapt_to_pair
+
+        def tensor(rgb: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).unsqueeze(0)
+
+        with self._lock, self._thread_scope():
+            start = self._adapted if self.adapt_carry and self._adapted is not None else self.model
+            result = adapt_to_pair(
+                start, tensor(left_rgb), tensor(right_rgb), steps=self.adapt_steps, precision=self.precision,
+                optimize=self.optimize and start is self.model,
+            )
+            self.last_adaptation = result.record
+            if self.adapt_carry:
+                self._adapted = result.model
+            return np.array(result.disp[0, 0].float().numpy(), dtype=np.float32, order="C", copy=True)
 
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """The network input size for an H x W pair: multiples of 32, and at least max_disp wide
@@ -344,6 +385,8 @@ class StereoMatcher:
                 f"StereoMatcher.compute: left and right must have the same shape, got left "
                 f"{left.shape} and right {right.shape}"
             )
+        if self.adapt_steps:
+            return self._compute_adapted(left_rgb, right_rgb)
         height, width = left_rgb.shape[:2]
         padded = self.padded_size(height, width)
         autocast = (

@@ -31,6 +31,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -421,3 +422,180 @@ def adapt_to_pair(
     record.best_step = best["step"]
     record.final_seconds = time.perf_counter() - final_start
     return AdaptationResult(disp=best["disp"], record=record, model=network)
+
+
+# ---------------------------------------------------------------------- a folder of pairs
+
+# Offline adaptation defaults (``ltnet adapt``): a quarter of the pairs held out (at least one),
+# validated every 25 steps, stopped after 4 validations without a better held-out error.
+FOLDER_STEPS = 300
+FOLDER_HELD_OUT = 0.25
+FOLDER_VAL_EVERY = 25
+FOLDER_PATIENCE = 4
+FOLDER_CROP = (256, 512)
+# The L2 pull towards the starting weights: small, a guard against drifting on few pairs.
+FOLDER_WEIGHT_CHANGE_PENALTY = 1e-3
+START_WEIGHTS = "start.pt"
+ADAPTED_WEIGHTS = "adapted.pt"
+
+
+def _split(count: int, held_out: float, seed: int) -> tuple[list[int], list[int]]:
+    """(train, held-out) indices: a seeded shuffle, at least one pair on each side."""
+    if count < 2:
+        raise ValueError(f"adapt_to_folder: needs at least 2 pairs (one held out), got {count}")
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
+    held = min(count - 1, max(1, round(count * held_out)))
+    return sorted(order[held:]), sorted(order[:held])
+
+
+def _crop_for(pairs, crop: tuple[int, int], max_disp: int) -> tuple[int, int]:
+    """The training crop: ``crop`` shrunk to the smallest image (multiples of 32, >= max_disp wide)."""
+    from ltnet.data.formats import read_image
+    from ltnet.model.constants import SIZE_MULTIPLE
+
+    height, width = read_image(pairs[0].left).shape[:2]
+    h = min(crop[0], height // SIZE_MULTIPLE * SIZE_MULTIPLE)
+    w = min(crop[1], width // SIZE_MULTIPLE * SIZE_MULTIPLE)
+    if h < SIZE_MULTIPLE or w < max(SIZE_MULTIPLE, max_disp):
+        raise ValueError(
+            f"adapt_to_folder: the images ({width} x {height}) are too small for crops of at least "
+            f"{SIZE_MULTIPLE} x {max(SIZE_MULTIPLE, max_disp)} (max_disp {max_disp}); pass a smaller max_disp"
+        )
+    return h, w
+
+
+def adapt_to_folder(
+    left_dir: str,
+    right_dir: str,
+    out: str,
+    *,
+    weights: Any = None,
+    steps: int = FOLDER_STEPS,
+    lr: float = DEFAULT_LR,
+    batch_size: int = 1,
+    crop: tuple[int, int] = FOLDER_CROP,
+    max_disp: int = 192,
+    held_out: float = FOLDER_HELD_OUT,
+    val_every: int = FOLDER_VAL_EVERY,
+    patience: int = FOLDER_PATIENCE,
+    weight_change_penalty: float = FOLDER_WEIGHT_CHANGE_PENALTY,
+    precision: str = DEFAULT_PRECISION,
+    resume: bool = True,
+    progress: bool = True,
+    threads: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Self-supervised fine-tuning on a folder of unlabelled rectified pairs (``ltnet adapt``).
+
+    The pairs (``left_dir/x.png`` with ``right_dir/x.png``, :func:`ltnet.io.pairs.pair_folders`)
+    are split into a training part and a held-out part (``held_out``, at least one pair). The
+    trainer (:class:`~ltnet.train.trainer.Trainer`: checkpoints, ``--resume``, logs, progress,
+    signals) minimises :class:`~ltnet.train.objectives.SelfSupervisedObjective` on random crops
+    of the training pairs, the network in eval mode, and scores the held-out pairs with
+    :class:`~ltnet.train.scorers.PhotometricScorer` every ``val_every`` steps, keeping the best
+    weights and stopping after ``patience`` validations without a better one.
+
+    The guard rail: the starting weights are scored on the held-out pairs first; if no
+    adaptation step beats them, ``adapted.pt`` is the starting weights and the summary says so.
+
+    Writes in ``out``: ``start.pt`` (the starting weights), ``adapted.pt`` (the weights to use:
+    an ``LTNet.save`` file for ``ltnet predict --weights`` and ``StereoMatcher(weights=...)``),
+    the trainer's ``last.pt``, ``best.pt``, ``log.csv``, ``val.csv``, ``summary.json``.
+
+    Args:
+        left_dir, right_dir: the two folders of the pairs.
+        out: the run folder.
+        weights: the starting weights (see :func:`ltnet.model.load_model`). Default: the shipped ones.
+        steps: the most Adam steps. Default: 300.
+        lr: Adam's learning rate. Default: :data:`DEFAULT_LR`.
+        batch_size: pairs per step. Default: 1.
+        crop: (h, w) training crop, shrunk to the images when they are smaller. Default: 256 x 512.
+        max_disp: the network's disparity range, a multiple of 32. Default: 192.
+        held_out: the fraction of pairs held out. Default: 0.25.
+        val_every: validate every N steps. Default: 25.
+        patience: stop after N validations without a better held-out error (0: never). Default: 4.
+        weight_change_penalty: lambda of the L2 pull towards the starting weights. Default: 1e-3.
+        precision: "fp32" or "bf16". Default: "bf16".
+        resume: continue a run found in ``out``. Default: True.
+        progress: show the progress bar. Default: True.
+        threads: torch threads (None: torch's default).
+        seed: the split, the crops and the order.
+
+    Returns:
+        the summary: the trainer's (steps, best, ...) and ``held_out_before`` / ``held_out_after``
+        (the held-out photometric error of the starting and the adapted weights),
+        ``kept_start`` (True when adaptation did not beat the start), ``adapted_weights``.
+    """
+    from pathlib import Path
+
+    from ltnet.data.datasets import StereoDataset, StereoPair
+    from ltnet.data.transforms import RandomCrop
+    from ltnet.io.pairs import pair_folders
+    from ltnet.model import load_model
+    from ltnet.model.checkpoint import load_file
+
+    from .checkpoints import BEST_WEIGHTS, save_weights_atomically
+    from .config import make_config
+    from .objectives import SelfSupervisedObjective
+    from .run_log import write_json
+    from .scorers import PhotometricScorer
+    from .trainer import Trainer
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    pairs = pair_folders(left_dir, right_dir)
+    train_index, held_index = _split(len(pairs), held_out, seed)
+    crop = _crop_for(pairs, tuple(crop), max_disp)
+    stereo = [StereoPair(left=p.left, right=p.right, name=p.name) for p in pairs]
+    train_set = StereoDataset([stereo[i] for i in train_index], transform=RandomCrop(crop))
+    held_set = StereoDataset([stereo[i] for i in held_index])
+    out_path = Path(out)
+    out_path.mkdir(parents=True, exist_ok=True)
+    start_file = out_path / START_WEIGHTS
+    if resume and start_file.is_file():
+        model = load_model(str(start_file), max_disp=max_disp, what="adapt_to_folder")
+    else:
+        model = load_model(weights, max_disp=max_disp, what="adapt_to_folder")
+        save_weights_atomically(model, start_file)
+    config = make_config(overrides={
+        "dataset": "folders", "data_root": str(left_dir), "steps": steps, "batch_size": batch_size, "crop": crop,
+        "max_disp": max_disp, "lr": lr, "val_every": val_every, "patience": patience, "precision": precision,
+        "out": str(out_path), "resume": "auto" if resume else None, "progress": progress, "seed": seed,
+        "checkpoint_every": val_every, "snapshot_every": 0, "log_every": min(10, val_every), "threads": threads,
+        "jitter": False,
+    })
+    start = [p.detach().clone() for p in model.parameters()]
+    objective = SelfSupervisedObjective(
+        max_disp, loss=default_loss_without_anchors(), precision=precision, start=start,
+        weight_change_penalty=weight_change_penalty,
+    )
+    scorer = PhotometricScorer(objective)
+    before = scorer(model, held_set, torch.device("cpu"))["photometric"]
+    trainer = Trainer(config, model=model, train_dataset=train_set, val_dataset=held_set, objective=objective,
+                      scorer=scorer)
+    try:
+        summary = trainer.fit()
+    finally:
+        trainer.close()
+    best = summary.get("best") or {}
+    after = best.get("photometric", math.inf)
+    kept_start = not after < before
+    adapted = out_path / ADAPTED_WEIGHTS
+    source = start_file if kept_start else out_path / BEST_WEIGHTS
+    adapted.write_bytes(source.read_bytes())
+    load_file(adapted, "adapt_to_folder")  # what was written loads
+    summary.update(
+        held_out_before=before, held_out_after=min(before, after), kept_start=kept_start,
+        adapted_weights=str(adapted), train_pairs=len(train_index), held_out_pairs=len(held_index),
+        held_out_names=[pairs[i].name for i in held_index],
+    )
+    write_json(out_path / "adapt_summary.json", summary)
+    return summary
+
+
+def default_loss_without_anchors() -> SelfSupervisedLoss:
+    """The folder run's loss: :func:`default_loss` without the SGBM anchors (each crop would need
+    its own SGBM run)."""
+    loss = default_loss()
+    loss.anchors = 0.0
+    return loss

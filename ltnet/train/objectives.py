@@ -46,7 +46,7 @@ from ltnet.model.constants import PRECISIONS
 from .config import TrainConfig
 from .losses import OUTPUT_NAMES, LTNetLoss
 
-__all__ = ["Objective", "SupervisedObjective", "SUPERVISION_KEYS", "model_device"]
+__all__ = ["Objective", "SupervisedObjective", "SelfSupervisedObjective", "SUPERVISION_KEYS", "model_device"]
 
 # Batch entries LTNetLoss reads (moved to the device); the rest stays on the CPU.
 SUPERVISION_KEYS = ("disp", "valid", "disp_low", "valid_low", "disp_right", "valid_right", "disp_right_low", "valid_right_low")
@@ -112,3 +112,85 @@ class SupervisedObjective(Objective):
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
             outputs = model(left, right)
         return self.loss([o.float() for o in outputs], targets)
+
+
+class SelfSupervisedObjective(Objective):
+    """Self-supervised adaptation on unlabelled pairs: the photometric loss of
+    :class:`~ltnet.train.photometric.SelfSupervisedLoss` (each view rebuilt from the other at
+    the network's disparities), optionally pulled towards the starting weights.
+
+    The model runs in eval mode (BatchNorm statistics frozen: a few hundred real pairs are too few
+    to estimate new ones) on ``batch["left"]``, ``batch["right"]``: (B, 3, H, W) RGB in [0, 1],
+    not normalised (the loss needs the images themselves; the objective normalises for the
+    network). The right view's disparity comes from the network's 1/4-resolution right branch
+    (:meth:`~ltnet.model.LTNet.forward_views`), upsampled bilinearly. Single-process only: the
+    two-view forward bypasses a DDP wrapper.
+
+    Args:
+        max_disp: the network's disparity range (the padded width is at least this).
+        loss: the loss. Default: :func:`ltnet.train.adapt.default_loss` without anchors.
+        precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast.
+        start: the parameters to pull towards (``weight_change_penalty * sum((w - w0)^2)``),
+            e.g. ``[p.detach().clone() for p in model.parameters()]``; None: no pull.
+        weight_change_penalty: lambda of that pull, >= 0.
+
+    Components: ``photometric``, ``photometric_right``, ``smoothness``, ``kept`` (the fraction of
+    left pixels in the photometric term) and ``weight_change`` (0 without ``start``).
+    """
+
+    train_mode = False
+    components = ("photometric", "photometric_right", "smoothness", "kept", "weight_change")
+    progress = ("photometric",)
+
+    def __init__(
+        self,
+        max_disp: int,
+        loss: Any = None,
+        precision: str = "fp32",
+        start: list[torch.Tensor] | None = None,
+        weight_change_penalty: float = 0.0,
+    ) -> None:
+        from .photometric import SelfSupervisedLoss
+
+        if precision not in PRECISIONS:
+            raise ValueError(f"SelfSupervisedObjective: precision must be one of {PRECISIONS}, got {precision!r}")
+        if not weight_change_penalty >= 0:
+            raise ValueError(f"SelfSupervisedObjective: weight_change_penalty must be >= 0, got {weight_change_penalty}")
+        self.max_disp = max_disp
+        self.loss = loss if loss is not None else SelfSupervisedLoss()
+        self.precision = precision
+        self.start = start
+        self.weight_change_penalty = float(weight_change_penalty)
+
+    def disparities(self, model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(left, right) disparities (B, 1, H, W), float32, of [0, 1] images of any size."""
+        import torch.nn.functional as F
+
+        from ltnet.model.constants import COST_SCALE
+
+        from .adapt import prepare_pair
+
+        network = getattr(model, "module", model)
+        height, width = left.shape[-2:]
+        net_left, net_right = prepare_pair(left, right, self.max_disp)
+        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+            views = network.forward_views(net_left, net_right)
+        disp = views["disp"].float()[..., :height, :width]
+        disp_right = F.interpolate(
+            views["disp_right_low"].float(), scale_factor=COST_SCALE, mode="bilinear", align_corners=False
+        )[..., :height, :width]
+        return disp, disp_right
+
+    def __call__(self, model: nn.Module, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        device = model_device(model)
+        left = batch["left"].to(device, non_blocking=True).float()
+        right = batch["right"].to(device, non_blocking=True).float()
+        disp, disp_right = self.disparities(model, left, right)
+        total, parts = self.loss(left, right, disp, disp_right)
+        change = total.new_zeros(())
+        if self.start is not None and self.weight_change_penalty > 0:
+            change = sum(((p - p0) ** 2).sum() for p, p0 in zip(model.parameters(), self.start))
+            total = total + self.weight_change_penalty * change
+        logged = {name: total.new_tensor(float(parts.get(name, 0.0))) for name in self.components[:-1]}
+        logged["weight_change"] = change.detach()
+        return total, logged

@@ -43,7 +43,7 @@ from ltnet.metrics import TABLE_COLUMNS
 from .config import TrainConfig
 from .evaluate import evaluate_model
 
-__all__ = ["Scorer", "DisparityScorer"]
+__all__ = ["Scorer", "DisparityScorer", "PhotometricScorer"]
 
 
 class Scorer:
@@ -89,3 +89,42 @@ class DisparityScorer(Scorer):
 
     def __call__(self, model: nn.Module, dataset: Dataset, device: torch.device) -> dict[str, Any]:
         return evaluate_model(model, dataset, max_disp=self.max_disp, device=device, limit=self.limit).mean
+
+
+class PhotometricScorer(Scorer):
+    """The held-out photometric error of self-supervised adaptation: for each held-out pair (full
+    size, RGB in [0, 1]), the mean error of the left image rebuilt from the right one at the
+    network's disparity, on the pixels the loss keeps (inside the image, not occluded), averaged
+    over the pairs. Lower is better: ``best.pt`` holds the weights that explain the held-out
+    pairs best.
+
+    Args:
+        objective: the :class:`~ltnet.train.objectives.SelfSupervisedObjective` of the run (its
+            network call, precision and loss masks).
+    """
+
+    name = "photometric"
+    columns = ("photometric", "kept", "pairs")
+    scalars = ("photometric",)
+
+    def __init__(self, objective: Any) -> None:
+        self.objective = objective
+
+    @torch.no_grad()
+    def __call__(self, model: nn.Module, dataset: Dataset, device: torch.device) -> dict[str, Any]:
+        from .photometric import masked_mean, photometric_error, reconstruct
+
+        loss = self.objective.loss
+        model.eval()
+        errors, kept = [], []
+        for index in range(len(dataset)):
+            sample = dataset[index]
+            left = sample["left"].unsqueeze(0).to(device).float()
+            right = sample["right"].unsqueeze(0).to(device).float()
+            disp, disp_right = self.objective.disparities(model, left, right)
+            rebuilt, inside = reconstruct(right, disp, to="left")
+            mask = loss.view_mask(left, right, disp, rebuilt, inside, "left", disp_right)
+            errors.append(float(masked_mean(photometric_error(left, rebuilt, loss.alpha), mask)))
+            kept.append(float(mask.float().mean()))
+        return {"photometric": sum(errors) / max(len(errors), 1), "kept": sum(kept) / max(len(kept), 1),
+                "pairs": len(errors)}
