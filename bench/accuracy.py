@@ -35,11 +35,20 @@ def main(argv: list[str] | None = None) -> None:
 
     def add(pair, name, disp, seconds):
         m = score(disp, pair)
-        rows.append({"pair": pair.name, "method": name, **{k: m[k] for k in ("epe", "bad1", "bad2", "bad3", "d1")},
-                     "pixels": m["pixels"], "seconds": seconds})
+        rows.append(
+            {
+                "pair": pair.name,
+                "method": name,
+                **{k: m[k] for k in ("epe", "bad1", "bad2", "bad3", "d1")},
+                "pixels": m["pixels"],
+                "seconds": seconds,
+            }
+        )
 
-    matchers = {p: StereoMatcher(args.weights, max_disp=args.max_disp, precision=p, threads=args.threads)
-                for p in ("fp32", "bf16")}
+    matchers = {
+        p: StereoMatcher(args.weights, max_disp=args.max_disp, precision=p, threads=args.threads)
+        for p in ("fp32", "bf16")
+    }
     for pair in load_pairs(args.pairs):
         for precision, matcher in matchers.items():
             matcher.compute(pair.left, pair.right)  # warm-up
@@ -50,9 +59,19 @@ def main(argv: list[str] | None = None) -> None:
         sgbm = sgbm_reference(pair)
         add(pair, f"StereoSGBM (range {pair.sgbm_range})", sgbm, time.perf_counter() - start)
     print(f"weights {args.weights or 'default'}, max_disp {args.max_disp}")
-    print_table(rows, [("pair", "pair", ""), ("method", "method", ""), ("epe", "EPE px", ".2f"),
-                       ("bad1", "bad-1 %", ".1f"), ("bad2", "bad-2 %", ".1f"), ("bad3", "bad-3 %", ".1f"),
-                       ("d1", "D1 %", ".1f"), ("seconds", "time s", ".2f")])
+    print_table(
+        rows,
+        [
+            ("pair", "pair", ""),
+            ("method", "method", ""),
+            ("epe", "EPE px", ".2f"),
+            ("bad1", "bad-1 %", ".1f"),
+            ("bad2", "bad-2 %", ".1f"),
+            ("bad3", "bad-3 %", ".1f"),
+            ("d1", "D1 %", ".1f"),
+            ("seconds", "time s", ".2f"),
+        ],
+    )
     write_json(args.json, {"machine": machine_info(), "weights": args.weights, "rows": rows})
 
 

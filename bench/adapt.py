@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 from ltnet.io.demo import load_demo_pair
-from ltnet.model import load_model
 from ltnet.metrics import disparity_metrics
+from ltnet.model import load_model
 from ltnet.train.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
 from ltnet.train.distill import sgbm_disparity
 
@@ -197,23 +197,53 @@ def steps_table(model, pairs: list[Pair], counts: tuple[int, ...], precision: st
         start_time = time.perf_counter()
         start = starting_prediction(model, pair, precision)
         start_seconds = time.perf_counter() - start_time
-        rows.append({"pair": pair.name, "size": pair.size, "method": f"LTNet shipped ({precision})",
-                     **score(start, pair.gt, pair.valid), "s_per_step": math.nan, "seconds": start_seconds})
+        rows.append(
+            {
+                "pair": pair.name,
+                "size": pair.size,
+                "method": f"LTNet shipped ({precision})",
+                **score(start, pair.gt, pair.valid),
+                "s_per_step": math.nan,
+                "seconds": start_seconds,
+            }
+        )
         run = run_adaptation(model, pair, max(counts), counts, {"precision": precision})
         for count in counts:
             seconds = run["seconds_30"] if count == CHOICE_STEPS else math.nan
-            rows.append({"pair": pair.name, "size": pair.size, "method": f"+ adaptation, {count} steps",
-                         **run["scores"][count], "s_per_step": run["seconds_per_step"], "seconds": seconds})
+            rows.append(
+                {
+                    "pair": pair.name,
+                    "size": pair.size,
+                    "method": f"+ adaptation, {count} steps",
+                    **run["scores"][count],
+                    "s_per_step": run["seconds_per_step"],
+                    "seconds": seconds,
+                }
+            )
         sgbm = pair.sgbm()
-        rows.append({"pair": pair.name, "size": pair.size, "method": f"StereoSGBM (range {sgbm['range']})",
-                     "epe": sgbm["epe"], "bad1": sgbm["bad1"], "bad3": sgbm["bad3"], "s_per_step": math.nan,
-                     "seconds": sgbm["seconds"]})
+        rows.append(
+            {
+                "pair": pair.name,
+                "size": pair.size,
+                "method": f"StereoSGBM (range {sgbm['range']})",
+                "epe": sgbm["epe"],
+                "bad1": sgbm["bad1"],
+                "bad3": sgbm["bad3"],
+                "s_per_step": math.nan,
+                "seconds": sgbm["seconds"],
+            }
+        )
         print(f"{pair.name}: done", flush=True)
     return rows
 
 
-def choices_table(model, pairs: list[Pair], names: list[str], precision: str,
-                  on_row: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+def choices_table(
+    model,
+    pairs: list[Pair],
+    names: list[str],
+    precision: str,
+    on_row: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> list[dict[str, Any]]:
     """One row per choice: scores and step time on each pair after CHOICE_STEPS steps;
     ``on_row(rows)`` after each (the JSON is rewritten as the table grows: runs are long)."""
     rows = []
@@ -228,8 +258,12 @@ def choices_table(model, pairs: list[Pair], names: list[str], precision: str,
             row[f"{pair.name}_s_per_step"] = run["seconds_per_step"]
             row[f"{pair.name}_best_step"] = scores["best_step"]
             row[f"{pair.name}_run"] = run
-        print(" ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()
-                       if not k.endswith("_run")), flush=True)
+        print(
+            " ".join(
+                f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items() if not k.endswith("_run")
+            ),
+            flush=True,
+        )
         rows.append(row)
         if on_row is not None:
             on_row(rows)
@@ -254,31 +288,49 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     model = load_model(args.weights, max_disp=args.max_disp)
     pairs = [Pair(name) for name in args.pairs.split(",")]
-    info = {"machine": machine_info(), "threads": args.threads, "weights": args.weights or "default",
-            "max_disp": args.max_disp, "precision": args.precision,
-            "defaults": {"lr": DEFAULT_LR, "parameters": DEFAULT_PARAMETERS,
-                         "loss": dataclasses.asdict(default_loss())}}
+    info = {
+        "machine": machine_info(),
+        "threads": args.threads,
+        "weights": args.weights or "default",
+        "max_disp": args.max_disp,
+        "precision": args.precision,
+        "defaults": {"lr": DEFAULT_LR, "parameters": DEFAULT_PARAMETERS, "loss": dataclasses.asdict(default_loss())},
+    }
     if args.choices:
         names = args.only.split(",") if args.only else list(CHOICES)
         unknown = [n for n in names if n not in CHOICES]
         if unknown:
             parser.error(f"unknown choices {unknown}; known: {tuple(CHOICES)}")
         payload = {**info, "steps": CHOICE_STEPS, "choices": {n: CHOICES[n] for n in names}}
-        rows = choices_table(model, pairs, names, args.precision,
-                             on_row=lambda rows: write_json(args.json, {**payload, "rows": rows}))
+        rows = choices_table(
+            model, pairs, names, args.precision, on_row=lambda rows: write_json(args.json, {**payload, "rows": rows})
+        )
         columns = [("choice", "choice", "")]
         for pair in pairs:
-            columns += [(f"{pair.name}_epe", f"{pair.name} EPE px", ".2f"), (f"{pair.name}_bad3", "bad-3 %", ".1f"),
-                        (f"{pair.name}_s_per_step", "s/step", ".2f")]
+            columns += [
+                (f"{pair.name}_epe", f"{pair.name} EPE px", ".2f"),
+                (f"{pair.name}_bad3", "bad-3 %", ".1f"),
+                (f"{pair.name}_s_per_step", "s/step", ".2f"),
+            ]
         print(f"{CHOICE_STEPS} steps, {args.precision}, {args.threads} threads, max_disp {args.max_disp}")
         print_table(rows, columns)
         return
     counts = tuple(sorted(int(s) for s in args.steps.split(",")))
     rows = steps_table(model, pairs, counts, args.precision)
     print(f"{args.precision}, {args.threads} threads, max_disp {args.max_disp}")
-    print_table(rows, [("pair", "pair", ""), ("size", "size", ""), ("method", "method", ""),
-                       ("epe", "EPE px", ".2f"), ("bad1", "bad-1 %", ".1f"), ("bad3", "bad-3 %", ".1f"),
-                       ("s_per_step", "s/step", ".2f"), ("seconds", "time s", ".1f")])
+    print_table(
+        rows,
+        [
+            ("pair", "pair", ""),
+            ("size", "size", ""),
+            ("method", "method", ""),
+            ("epe", "EPE px", ".2f"),
+            ("bad1", "bad-1 %", ".1f"),
+            ("bad3", "bad-3 %", ".1f"),
+            ("s_per_step", "s/step", ".2f"),
+            ("seconds", "time s", ".1f"),
+        ],
+    )
     write_json(args.json, {**info, "rows": rows})
 
 

@@ -101,14 +101,16 @@ def main(argv: list[str] | None = None) -> None:
     if args.montage and oakd:
         scale = 40.0  # px: the OAK-D range, so every panel shares one colour map
         tiles = []
-        for i, (name, left, _) in enumerate(oakd):
+        for i, (_name, left, _) in enumerate(oakd):
             panels = [cv2.cvtColor(left, cv2.COLOR_GRAY2BGR)]
             panels += [colorize_disparity(disps[i], vmax=scale)[..., ::-1] for disps in columns]
             panels.append(colorize_disparity(refs["oakd_disps"][i], vmax=scale)[..., ::-1])
             tiles.append(cv2.resize(np.hstack(panels), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
         cv2.imwrite(args.montage, np.vstack(tiles))
-        print(f"montage: {args.montage} (rows: {', '.join(n for n, _, _ in oakd)}; columns: left, "
-              f"{', '.join(r['weights'] for r in rows)}, SGBM)")
+        print(
+            f"montage: {args.montage} (rows: {', '.join(n for n, _, _ in oakd)}; columns: left, "
+            f"{', '.join(r['weights'] for r in rows)}, SGBM)"
+        )
 
 
 if __name__ == "__main__":

@@ -29,7 +29,12 @@ SHAPES = {
 }
 CORRELATION_CHANNELS = 48
 TARGET_CHANNELS = 8
-GOALS_FORWARD = {"correlation_volumes": 5.0, "geometry_target_volume": 2.5, "topk_soft_argmin": 3.0, "forward_warp": 5.0}
+GOALS_FORWARD = {
+    "correlation_volumes": 5.0,
+    "geometry_target_volume": 2.5,
+    "topk_soft_argmin": 3.0,
+    "forward_warp": 5.0,
+}
 GOAL_FORWARD_BACKWARD = 2.0
 
 
@@ -111,7 +116,8 @@ def run(shapes: list[str], threads: list[int], min_time: float) -> list[dict]:
                             impls.append(("plain", PLAIN))
                         for impl_name, impl in impls:
                             if mode == "forward":
-                                def fn(impl=impl):
+
+                                def fn(impl=impl, call=call, inputs=inputs):
                                     with torch.no_grad():
                                         call(impl, *inputs)
                             else:
@@ -124,22 +130,34 @@ def run(shapes: list[str], threads: list[int], min_time: float) -> list[dict]:
                         plain_ratio = plain["median_ms"] / native["median_ms"] if plain else None
                         # the goal counts against the plain baseline where there is one
                         judged = plain_ratio if plain else ratio
-                        rows.append({
-                            "op": op_name, "shape": shape_name, "mode": mode, "threads": n,
-                            "native_ms": native["median_ms"], "native_min_ms": native["min_ms"],
-                            "native_max_ms": native["max_ms"], "reference_ms": ref["median_ms"],
-                            "reference_min_ms": ref["min_ms"], "reference_max_ms": ref["max_ms"],
-                            "speedup": ratio,
-                            "plain_ms": plain["median_ms"] if plain else None,
-                            "plain_min_ms": plain["min_ms"] if plain else None,
-                            "plain_max_ms": plain["max_ms"] if plain else None,
-                            "plain_speedup": plain_ratio, "goal": goal,
-                            "goal_baseline": "plain" if plain else "reference",
-                            "meets_goal": "yes" if judged >= goal else ("no" if n == 2 else "-"),
-                        })
+                        rows.append(
+                            {
+                                "op": op_name,
+                                "shape": shape_name,
+                                "mode": mode,
+                                "threads": n,
+                                "native_ms": native["median_ms"],
+                                "native_min_ms": native["min_ms"],
+                                "native_max_ms": native["max_ms"],
+                                "reference_ms": ref["median_ms"],
+                                "reference_min_ms": ref["min_ms"],
+                                "reference_max_ms": ref["max_ms"],
+                                "speedup": ratio,
+                                "plain_ms": plain["median_ms"] if plain else None,
+                                "plain_min_ms": plain["min_ms"] if plain else None,
+                                "plain_max_ms": plain["max_ms"] if plain else None,
+                                "plain_speedup": plain_ratio,
+                                "goal": goal,
+                                "goal_baseline": "plain" if plain else "reference",
+                                "meets_goal": "yes" if judged >= goal else ("no" if n == 2 else "-"),
+                            }
+                        )
                         against_plain = f"  plain {plain['median_ms']:8.2f} ms  x{plain_ratio:.2f}" if plain else ""
-                        print(f"  {op_name:24s} {shape_name:20s} {mode:17s} {n}t  native {native['median_ms']:8.2f} ms"
-                              f"  reference {ref['median_ms']:8.2f} ms  x{ratio:.2f}{against_plain}", flush=True)
+                        print(
+                            f"  {op_name:24s} {shape_name:20s} {mode:17s} {n}t  native {native['median_ms']:8.2f} ms"
+                            f"  reference {ref['median_ms']:8.2f} ms  x{ratio:.2f}{against_plain}",
+                            flush=True,
+                        )
     finally:
         torch.set_num_threads(previous_threads)
     return rows
@@ -154,20 +172,35 @@ def main(argv: list[str] | None = None) -> None:
     shapes = [next(iter(SHAPES))] if args.quick else list(SHAPES)
     threads = args.threads or ([2] if args.quick else [1, 2])
     info = machine_info()
-    print(f"ltnet kernel benchmark on {info['cpu']} ({info['logical_cpus']} logical CPUs), torch {info['torch']}, "
-          f"commit {info['commit']}")
+    print(
+        f"ltnet kernel benchmark on {info['cpu']} ({info['logical_cpus']} logical CPUs), torch {info['torch']}, "
+        f"commit {info['commit']}"
+    )
     rows = run(shapes, threads, min_time=0.2 if args.quick else 0.5)
     print()
     # rows without a plain baseline show "-" there
     plain_columns = (("plain_ms", ".3f"), ("plain_speedup", ".2f"))
-    shown = [{**row, **{key: "-" if row[key] is None else format(row[key], spec) for key, spec in plain_columns}}
-             for row in rows]
-    print_table(shown, [
-        ("op", "op", ""), ("shape", "shape", ""), ("mode", "mode", ""), ("threads", "threads", ""),
-        ("native_ms", "native ms", ".3f"), ("reference_ms", "reference ms", ".3f"),
-        ("speedup", "speedup", ".2f"), ("plain_ms", "plain ms", ""), ("plain_speedup", "vs plain", ""),
-        ("goal", "goal (2 threads)", ".1f"), ("goal_baseline", "goal vs", ""), ("meets_goal", "met", ""),
-    ])
+    shown = [
+        {**row, **{key: "-" if row[key] is None else format(row[key], spec) for key, spec in plain_columns}}
+        for row in rows
+    ]
+    print_table(
+        shown,
+        [
+            ("op", "op", ""),
+            ("shape", "shape", ""),
+            ("mode", "mode", ""),
+            ("threads", "threads", ""),
+            ("native_ms", "native ms", ".3f"),
+            ("reference_ms", "reference ms", ".3f"),
+            ("speedup", "speedup", ".2f"),
+            ("plain_ms", "plain ms", ""),
+            ("plain_speedup", "vs plain", ""),
+            ("goal", "goal (2 threads)", ".1f"),
+            ("goal_baseline", "goal vs", ""),
+            ("meets_goal", "met", ""),
+        ],
+    )
     write_json(args.json, {"machine": info, "rows": rows})
 
 

@@ -87,24 +87,47 @@ def main(argv: list[str] | None = None) -> None:
                 torch.set_num_threads(threads)
                 baseline_ms = None
                 for name, (model, precision) in configs.items():
-                    def run(model=model, precision=precision):
+
+                    def run(model=model, precision=precision, left=left, right=right):
                         with torch.inference_mode(), _context(precision):
                             model(left, right)
+
                     timing = measure(run, min_time=args.min_time, min_reps=3, warmup=1)
                     ms = timing["median_ms"]
                     baseline_ms = baseline_ms or ms
-                    row = {"size": size, "config": name, "threads": threads, "median_ms": ms,
-                           "min_ms": timing["min_ms"], "max_ms": timing["max_ms"], "reps": timing["reps"],
-                           "speedup": baseline_ms / ms, "gflops": flops / ms / 1e6}
+                    row = {
+                        "size": size,
+                        "config": name,
+                        "threads": threads,
+                        "median_ms": ms,
+                        "min_ms": timing["min_ms"],
+                        "max_ms": timing["max_ms"],
+                        "reps": timing["reps"],
+                        "speedup": baseline_ms / ms,
+                        "gflops": flops / ms / 1e6,
+                    }
                     rows.append(row)
-                    print(f"  {size:13s} {threads}t {name:32s} {ms:9.1f} ms  x{row['speedup']:.2f}  "
-                          f"{row['gflops']:.0f} GFLOP/s", flush=True)
+                    print(
+                        f"  {size:13s} {threads}t {name:32s} {ms:9.1f} ms  x{row['speedup']:.2f}  "
+                        f"{row['gflops']:.0f} GFLOP/s",
+                        flush=True,
+                    )
     finally:
         torch.set_num_threads(previous)
     print()
-    print_table(rows, [("size", "size", ""), ("threads", "threads", ""), ("config", "configuration", ""),
-                       ("median_ms", "median ms", ".1f"), ("min_ms", "min ms", ".1f"), ("max_ms", "max ms", ".1f"),
-                       ("speedup", "speedup vs baseline", ".2f"), ("gflops", "GFLOP/s", ".0f")])
+    print_table(
+        rows,
+        [
+            ("size", "size", ""),
+            ("threads", "threads", ""),
+            ("config", "configuration", ""),
+            ("median_ms", "median ms", ".1f"),
+            ("min_ms", "min ms", ".1f"),
+            ("max_ms", "max ms", ".1f"),
+            ("speedup", "speedup vs baseline", ".2f"),
+            ("gflops", "GFLOP/s", ".0f"),
+        ],
+    )
     write_json(args.json, {"machine": info, "conv_flops": {s: None for s in args.sizes}, "rows": rows})
 
 

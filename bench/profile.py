@@ -6,8 +6,9 @@
 Rows: LTNet's top-level submodules (each summed over its calls: the feature extractor and the
 hourglass run once per view), the four cost-volume operators (timed around their calls through
 the model's operator namespace; not counted again in the module that calls them), "other" (the
-glue in LTNet.forward: concatenations, softmax, superpixel upsampling) and the total. Columns: one per configuration, the median over --repeats
-forwards after one warm-up, in milliseconds and as a share of that configuration's total.
+glue in LTNet.forward: concatenations, softmax, superpixel upsampling) and the total. Columns: one
+per configuration, the median over --repeats forwards after one warm-up, in milliseconds and as a
+share of that configuration's total.
 
 Configurations: the model as built ("plain"), optimize_for_inference ("optimised": BatchNorms
 folded, channels-last convolutions of >= 16 channels), and the optimised model without
@@ -23,8 +24,8 @@ import contextlib
 import statistics
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from types import ModuleType
-from typing import Callable
 
 import torch
 
@@ -40,7 +41,7 @@ OTHER, TOTAL = "other", "total"
 class _TimedOps:
     """Stands in for the model's operator namespace and reports each op's wall time to a timer."""
 
-    def __init__(self, ops: ModuleType, timer: "ModuleTimer") -> None:
+    def __init__(self, ops: ModuleType, timer: ModuleTimer) -> None:
         self._ops = ops
         self._timer = timer
 
@@ -85,6 +86,7 @@ class ModuleTimer:
         starts: dict[str, float] = {}
         handles = []
         for name, child in self.model.named_children():
+
             def before(module, args, name=name):
                 self._current = name
                 starts[name] = time.perf_counter()
@@ -190,8 +192,16 @@ def main(argv: list[str] | None = None) -> None:
             results.append({"threads": threads, "milliseconds": table})
     finally:
         torch.set_num_threads(previous)
-    write_json(args.json, {"machine": info, "size": [height, width], "max_disp": args.max_disp,
-                           "repeats": args.repeats, "results": results})
+    write_json(
+        args.json,
+        {
+            "machine": info,
+            "size": [height, width],
+            "max_disp": args.max_disp,
+            "repeats": args.repeats,
+            "results": results,
+        },
+    )
 
 
 if __name__ == "__main__":

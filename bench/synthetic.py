@@ -76,9 +76,14 @@ def montage(config: SyntheticConfig, seeds: Sequence[int], path: str, scale: flo
     rows = []
     for seed in seeds:
         pair = generator.generate(seed)
-        cells = [np.rint(pair["left"] * 255).astype(np.uint8), np.rint(pair["right"] * 255).astype(np.uint8),
-                 colorize_disparity(pair["disp"], vmax=config.max_disp)]
-        row = np.concatenate([c for cell in cells for c in (cell, np.full((cell.shape[0], 4, 3), 255, np.uint8))][:-1], 1)
+        cells = [
+            np.rint(pair["left"] * 255).astype(np.uint8),
+            np.rint(pair["right"] * 255).astype(np.uint8),
+            colorize_disparity(pair["disp"], vmax=config.max_disp),
+        ]
+        row = np.concatenate(
+            [c for cell in cells for c in (cell, np.full((cell.shape[0], 4, 3), 255, np.uint8))][:-1], 1
+        )
         rows += [row, np.full((4, row.shape[1], 3), 255, np.uint8)]
     image = np.concatenate(rows[:-1], 0)
     image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -91,8 +96,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", type=int, default=16, help="seeds per generator (default 16)")
     parser.add_argument("--size", type=int, nargs=2, default=(256, 512), metavar=("H", "W"))
     parser.add_argument("--max-disp", type=float, default=192.0)
-    parser.add_argument("--arg", action="append", type=parse_key_value, default=[], metavar="KEY=VALUE",
-                        help="a SyntheticConfig field for v2, as --dataset-arg takes it (repeatable)")
+    parser.add_argument(
+        "--arg",
+        action="append",
+        type=parse_key_value,
+        default=[],
+        metavar="KEY=VALUE",
+        help="a SyntheticConfig field for v2, as --dataset-arg takes it (repeatable)",
+    )
     parser.add_argument("--montage", default=None, help="write a montage of 8 v2 pairs here and stop")
     parser.add_argument("--montage-seeds", type=int, nargs="+", default=list(range(8)))
     parser.add_argument("--json", default=None)
@@ -107,14 +118,31 @@ def main(argv: list[str] | None = None) -> None:
     rows = [profile("v1 layers", SyntheticConfig(**base), seeds), profile("v2 " + v2.layout, v2, seeds)]
     for row in rows:
         row["deciles_text"] = " ".join(f"{q:.2f}" for q in row["deciles"])
-    print_table(rows, [
-        ("generator", "generator", ""), ("median_ms", "ms/pair", ".0f"), ("max_ms", "max ms", ".0f"),
-        ("deciles_text", "disparity deciles / max_disp", ""), ("above_0.7", ">0.7", ".3f"),
-        ("below_0.2", "<0.2", ".3f"), ("occluded", "occluded", ".3f"), ("detail_1px", "1px detail", ".4f"),
-        ("detail_1px_textured", "1px detail off sky", ".4f"),
-    ])
-    write_json(args.json, {"machine": machine_info(), "size": args.size, "max_disp": args.max_disp,
-                           "pairs": args.pairs, "v2_args": dict(args.arg), "rows": rows})
+    print_table(
+        rows,
+        [
+            ("generator", "generator", ""),
+            ("median_ms", "ms/pair", ".0f"),
+            ("max_ms", "max ms", ".0f"),
+            ("deciles_text", "disparity deciles / max_disp", ""),
+            ("above_0.7", ">0.7", ".3f"),
+            ("below_0.2", "<0.2", ".3f"),
+            ("occluded", "occluded", ".3f"),
+            ("detail_1px", "1px detail", ".4f"),
+            ("detail_1px_textured", "1px detail off sky", ".4f"),
+        ],
+    )
+    write_json(
+        args.json,
+        {
+            "machine": machine_info(),
+            "size": args.size,
+            "max_disp": args.max_disp,
+            "pairs": args.pairs,
+            "v2_args": dict(args.arg),
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

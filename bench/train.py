@@ -71,11 +71,24 @@ class PartTimer:
 
 def _trainer(size: str, precision: str, workers: int, out: str) -> Trainer:
     batch, height, width = SIZES[size]
-    config = make_config(overrides={
-        "dataset": "synthetic", "crop": (height, width), "batch_size": batch, "max_disp": MAX_DISP,
-        "precision": precision, "workers": workers, "steps": 10_000, "lr": 1e-4, "out": out,
-        "progress": False, "checkpoint_every": 1_000_000, "snapshot_every": 0, "jitter": False, "seed": 0,
-    })
+    config = make_config(
+        overrides={
+            "dataset": "synthetic",
+            "crop": (height, width),
+            "batch_size": batch,
+            "max_disp": MAX_DISP,
+            "precision": precision,
+            "workers": workers,
+            "steps": 10_000,
+            "lr": 1e-4,
+            "out": out,
+            "progress": False,
+            "checkpoint_every": 1_000_000,
+            "snapshot_every": 0,
+            "jitter": False,
+            "seed": 0,
+        }
+    )
     return Trainer(config)
 
 
@@ -100,7 +113,9 @@ def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]
         baseline_model.load_state_dict(trainer.model.state_dict())
         baseline_model.train()
         baseline = PartTimer(
-            baseline_model, baseline_model, SupervisedObjective(MAX_DISP, precision=precision),
+            baseline_model,
+            baseline_model,
+            SupervisedObjective(MAX_DISP, precision=precision),
             torch.optim.Adam(baseline_model.parameters(), lr=1e-4),
         )
         ours = PartTimer(trainer.network, trainer.model, trainer.objective, trainer.optimizer, trainer.scheduler)
@@ -117,8 +132,7 @@ def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]
                 parts["baseline"].append(timed_baseline)
         render = render_seconds(trainer, 3)
         trainer.close()
-    row: dict[str, Any] = {"size": size, "precision": precision, "workers": workers, "steps": steps,
-                           "render_s": render}
+    row: dict[str, Any] = {"size": size, "precision": precision, "workers": workers, "steps": steps, "render_s": render}
     for who, timings in parts.items():
         for part in ("data", "forward", "backward", "optimizer"):
             row[f"{who}_{part}_s"] = statistics.median(t[part] for t in timings)
@@ -140,8 +154,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     info = machine_info()
-    print(f"LTNet training-step benchmark on {info['cpu']}, torch {info['torch']}, commit {info['commit']}, "
-          f"{args.threads} threads")
+    print(
+        f"LTNet training-step benchmark on {info['cpu']}, torch {info['torch']}, commit {info['commit']}, "
+        f"{args.threads} threads"
+    )
     previous = torch.get_num_threads()
     torch.set_num_threads(args.threads)
     rows = []
@@ -150,24 +166,45 @@ def main(argv: list[str] | None = None) -> None:
             for precision in args.precisions:
                 row = bench(size, precision, args.steps, args.workers)
                 rows.append(row)
-                print(f"  {size} {precision}: ours {row['ours_step_s']:.2f} s, baseline {row['baseline_step_s']:.2f} s, "
-                      f"x{row['speedup']:.2f}", flush=True)
+                print(
+                    f"  {size} {precision}: ours {row['ours_step_s']:.2f} s, baseline {row['baseline_step_s']:.2f} s, "
+                    f"x{row['speedup']:.2f}",
+                    flush=True,
+                )
     finally:
         torch.set_num_threads(previous)
     print()
     seconds = ".2f"
-    print_table(rows, [
-        ("size", "batch", ""), ("precision", "precision", ""),
-        ("baseline_forward_s", "baseline fwd s", seconds), ("baseline_backward_s", "bwd s", seconds),
-        ("baseline_optimizer_s", "opt s", seconds), ("baseline_step_s", "step s", seconds),
-        ("ours_data_s", "ours data wait s", ".3f"), ("ours_forward_s", "fwd s", seconds),
-        ("ours_backward_s", "bwd s", seconds), ("ours_optimizer_s", "opt s", seconds),
-        ("ours_step_s", "step s", seconds), ("speedup", "speed-up", ".2f"), ("goal", "goal", ""), ("met", "met", ""),
-    ])
+    print_table(
+        rows,
+        [
+            ("size", "batch", ""),
+            ("precision", "precision", ""),
+            ("baseline_forward_s", "baseline fwd s", seconds),
+            ("baseline_backward_s", "bwd s", seconds),
+            ("baseline_optimizer_s", "opt s", seconds),
+            ("baseline_step_s", "step s", seconds),
+            ("ours_data_s", "ours data wait s", ".3f"),
+            ("ours_forward_s", "fwd s", seconds),
+            ("ours_backward_s", "bwd s", seconds),
+            ("ours_optimizer_s", "opt s", seconds),
+            ("ours_step_s", "step s", seconds),
+            ("speedup", "speed-up", ".2f"),
+            ("goal", "goal", ""),
+            ("met", "met", ""),
+        ],
+    )
     print()
-    print_table(rows, [("size", "batch", ""), ("precision", "precision", ""), ("workers", "workers", ""),
-                       ("render_s", "render + transform of one batch, s", ".3f"),
-                       ("ours_data_s", "step's wait for data, s", ".3f")])
+    print_table(
+        rows,
+        [
+            ("size", "batch", ""),
+            ("precision", "precision", ""),
+            ("workers", "workers", ""),
+            ("render_s", "render + transform of one batch, s", ".3f"),
+            ("ours_data_s", "step's wait for data, s", ".3f"),
+        ],
+    )
     write_json(args.json, {"machine": info, "threads": args.threads, "max_disp": MAX_DISP, "rows": rows})
 
 

@@ -15,9 +15,8 @@ kernels themselves load with :mod:`ltnet.ops`.
 
 from __future__ import annotations
 
-from ._lazy import lazy_exports
-
 from ._extension import check_torch_release as _check_torch_release
+from ._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -50,7 +49,18 @@ _EXPORTS = {
     "export_onnx": "ltnet.export",
 }
 _SUBMODULES = (
-    "ops", "model", "data", "train", "inference", "predict", "io", "info", "metrics", "visualize", "export", "cli",
+    "ops",
+    "model",
+    "data",
+    "train",
+    "inference",
+    "predict",
+    "io",
+    "info",
+    "metrics",
+    "visualize",
+    "export",
+    "cli",
 )
 
 __all__ = ["__version__", *_EXPORTS, *_SUBMODULES]

@@ -45,7 +45,11 @@ _DERIVED = True
 # The options that name an output file (their argparse dest), each with an optional PATH, and the
 # output kind (ltnet.io.outputs.OUTPUT_KINDS) each writes; the colour PNG (-o) is always written.
 _FILE_OPTIONS = {
-    "save_npy": "npy", "save_pfm": "pfm", "save_png16": "png16", "save_depth": "depth", "ply": "ply",
+    "save_npy": "npy",
+    "save_pfm": "pfm",
+    "save_png16": "png16",
+    "save_depth": "depth",
+    "ply": "ply",
 }
 # ``ltnet export``: the network input size when none is given (VGA, a common robot camera).
 EXPORT_HEIGHT, EXPORT_WIDTH = 480, 640
@@ -83,11 +87,16 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     parser.add_argument("left", nargs="?", type=Path, help="left image, or folder of left images")
     parser.add_argument("right", nargs="?", type=Path, help="right image, or folder of right images")
     parser.add_argument(
-        "-o", "--output", required=True, type=Path, metavar="OUT",
+        "-o",
+        "--output",
+        required=True,
+        type=Path,
+        metavar="OUT",
         help="colour-mapped disparity PNG (a folder in folder mode)",
     )
     parser.add_argument(
-        "--demo", action="store_true",
+        "--demo",
+        action="store_true",
         help="run on the Middlebury Motorcycle pair shipped with scikit-image and print EPE / "
         "bad-3 against its ground truth (no LEFT RIGHT)",
     )
@@ -97,18 +106,25 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
     )
     model.add_argument(
-        "--max-disp", type=int, default=DEFAULT_MAX_DISP, metavar="N",
+        "--max-disp",
+        type=int,
+        default=DEFAULT_MAX_DISP,
+        metavar="N",
         help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
     )
     model.add_argument(
-        "--precision", choices=PRECISIONS, default="fp32",
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
         help="bf16 runs under CPU autocast (default: %(default)s)",
     )
     model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
 
     out = parser.add_argument_group("outputs")
     out.add_argument(
-        "--color-scale", choices=("p99", "max-disp"), default="p99",
+        "--color-scale",
+        choices=("p99", "max-disp"),
+        default="p99",
         help="disparity drawn with the last colour: the 99th percentile of the image (the whole "
         "colour range for the scene) or --max-disp (comparable between images) (default: p99)",
     )
@@ -118,9 +134,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     out.add_argument("--ply-ascii", action="store_true", help="PLY as text (default: binary little-endian)")
 
     calib = parser.add_argument_group("calibration, for --save-depth and --ply")
-    calib.add_argument(
-        "--calib", type=Path, metavar="FILE", help="Middlebury calib.txt (cam0, doffs, baseline in mm)"
-    )
+    calib.add_argument("--calib", type=Path, metavar="FILE", help="Middlebury calib.txt (cam0, doffs, baseline in mm)")
     calib.add_argument("--focal", type=float, metavar="PX", help="focal length in pixels")
     calib.add_argument("--baseline", type=float, metavar="M", help="baseline in metres")
     calib.add_argument(
@@ -148,9 +162,7 @@ def _check_predict_args(args: argparse.Namespace) -> None:
         if value is not None and not value > 0:
             raise ValueError(f"--{name} must be > 0, got {value}")
     if _needs_calibration(args) and args.calib is None and args.focal is None and not args.demo:
-        raise ValueError(
-            "--save-depth and --ply need a calibration: --calib FILE or --focal PX --baseline M"
-        )
+        raise ValueError("--save-depth and --ply need a calibration: --calib FILE or --focal PX --baseline M")
     depth = args.save_depth
     if depth not in (None, _DERIVED) and depth.suffix.lower() not in DEPTH_SUFFIXES:
         raise ValueError(f"--save-depth must end in {' or '.join(DEPTH_SUFFIXES)}, got {depth}")
@@ -168,9 +180,7 @@ def _output_kinds(args: argparse.Namespace) -> tuple[str, ...]:
 def _explicit_paths(args: argparse.Namespace) -> dict[str, Path]:
     """Output kind -> the PATH given to its option (options given without one are left out)."""
     return {
-        kind: getattr(args, dest)
-        for dest, kind in _FILE_OPTIONS.items()
-        if getattr(args, dest) not in (None, _DERIVED)
+        kind: getattr(args, dest) for dest, kind in _FILE_OPTIONS.items() if getattr(args, dest) not in (None, _DERIVED)
     }
 
 
@@ -188,9 +198,7 @@ def _calibration(args: argparse.Namespace, default: Any = None) -> Any:
     if args.calib is not None:
         return read_calibration(args.calib)
     if args.focal is not None:
-        return Calibration(
-            focal=args.focal, baseline_m=args.baseline, doffs=args.doffs, cx=args.cx, cy=args.cy
-        )
+        return Calibration(focal=args.focal, baseline_m=args.baseline, doffs=args.doffs, cx=args.cx, cy=args.cy)
     return default
 
 
@@ -217,9 +225,7 @@ def _make_matcher(args: argparse.Namespace):
 
     return _report_weight_warnings(
         args,
-        lambda: StereoMatcher(
-            args.weights, max_disp=args.max_disp, precision=args.precision, threads=args.threads
-        ),
+        lambda: StereoMatcher(args.weights, max_disp=args.max_disp, precision=args.precision, threads=args.threads),
     )
 
 
@@ -238,9 +244,7 @@ def run_predict(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _predict_and_write(
-    args: argparse.Namespace, left: Any, right: Any, calibration: Any
-) -> tuple[Any, float, Any]:
+def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibration: Any) -> tuple[Any, float, Any]:
     """Run one pair and write ``-o`` and the files asked for; (disparity, inference seconds,
     the matcher)."""
     import time
@@ -258,8 +262,14 @@ def _predict_and_write(
     disp = matcher.compute(left, right)
     seconds = time.perf_counter() - start
     write_outputs(
-        disp, base, kinds, calibration=calibration, image=left, vmax=_vmax(args),
-        ply_binary=not args.ply_ascii, paths=paths,
+        disp,
+        base,
+        kinds,
+        calibration=calibration,
+        image=left,
+        vmax=_vmax(args),
+        ply_binary=not args.ply_ascii,
+        paths=paths,
     )
     return disp, seconds, matcher
 
@@ -269,9 +279,7 @@ def _run_folders(args: argparse.Namespace) -> int:
     from .predict import predict_pairs
 
     if not (args.left.is_dir() and args.right.is_dir()):
-        raise ValueError(
-            f"LEFT and RIGHT must both be folders or both be files, got {args.left} and {args.right}"
-        )
+        raise ValueError(f"LEFT and RIGHT must both be folders or both be files, got {args.left} and {args.right}")
     explicit = [dest for dest, kind in _FILE_OPTIONS.items() if kind in _explicit_paths(args)]
     if explicit:
         names = ", ".join(map(_option, explicit))
@@ -280,8 +288,14 @@ def _run_folders(args: argparse.Namespace) -> int:
     pairs = pair_folders(args.left, args.right)
     # The matcher is built after predict_pairs has checked the pairs and OUT.
     done = predict_pairs(
-        pairs, args.output, lambda: _make_matcher(args), _output_kinds(args),
-        calibration=calibration, vmax=_vmax(args), ply_binary=not args.ply_ascii, progress=True,
+        pairs,
+        args.output,
+        lambda: _make_matcher(args),
+        _output_kinds(args),
+        calibration=calibration,
+        vmax=_vmax(args),
+        ply_binary=not args.ply_ascii,
+        progress=True,
     )
     width = max(len(prediction.pair.left.name) for prediction in done)
     print(f"{'pair':<{width}}  {'size':>11}  seconds")
@@ -289,10 +303,7 @@ def _run_folders(args: argparse.Namespace) -> int:
         height, w = prediction.size
         print(f"{prediction.pair.left.name:<{width}}  {f'{height}x{w}':>11}  {prediction.seconds:7.3f}")
     total = sum(prediction.seconds for prediction in done)
-    print(
-        f"{len(done)} pairs, {total / len(done):.3f} s per pair "
-        "(inference only; the first includes warm-up)"
-    )
+    print(f"{len(done)} pairs, {total / len(done):.3f} s per pair (inference only; the first includes warm-up)")
     return EXIT_OK
 
 
@@ -323,7 +334,8 @@ def _run_demo(args: argparse.Namespace) -> int:
 def add_info_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet info``: versions, native kernels, weights, threads and CPU features."""
     parser = subparsers.add_parser(
-        "info", help="versions, native kernels, threads, CPU features",
+        "info",
+        help="versions, native kernels, threads, CPU features",
         description="Print what decides whether and how fast ltnet runs here (paste it into bug reports).",
     )
     parser.set_defaults(handler=run_info)
@@ -374,15 +386,24 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
     )
     parser.add_argument(
-        "--height", type=int, default=EXPORT_HEIGHT, metavar="H",
+        "--height",
+        type=int,
+        default=EXPORT_HEIGHT,
+        metavar="H",
         help=f"input height, a multiple of {SIZE_MULTIPLE} (default: %(default)s)",
     )
     parser.add_argument(
-        "--width", type=int, default=EXPORT_WIDTH, metavar="W",
+        "--width",
+        type=int,
+        default=EXPORT_WIDTH,
+        metavar="W",
         help=f"input width, a multiple of {SIZE_MULTIPLE} and >= --max-disp (default: %(default)s)",
     )
     parser.add_argument(
-        "--max-disp", type=int, default=DEFAULT_MAX_DISP, metavar="N",
+        "--max-disp",
+        type=int,
+        default=DEFAULT_MAX_DISP,
+        metavar="N",
         help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
     )
     parser.add_argument("--opset", type=int, default=None, metavar="N", help="ONNX opset, >= 18 (default: 18)")

@@ -28,8 +28,8 @@ import io
 import logging
 import os
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, Union
 
 import torch
 import torch.nn as nn
@@ -52,9 +52,7 @@ _EXAMPLE_SEED = 0
 def _check_arguments(model: nn.Module, height: int, width: int, opset: int) -> None:
     fn = "export_onnx"
     if not hasattr(model, "reference_ops"):
-        raise TypeError(
-            f"{fn}: model must be an LTNet (with a reference_ops switch), got {type(model).__name__}"
-        )
+        raise TypeError(f"{fn}: model must be an LTNet (with a reference_ops switch), got {type(model).__name__}")
     for name, value in (("height", height), ("width", width)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"{fn}: {name} must be an int, got {type(value).__name__}")
@@ -104,7 +102,7 @@ def _quiet(verbose: bool) -> Iterator[None]:
 
 def export_onnx(
     model: nn.Module,
-    path: Union[str, os.PathLike],
+    path: str | os.PathLike,
     height: int,
     width: int,
     opset: int = DEFAULT_OPSET,

@@ -65,9 +65,7 @@ def _prepare_image(name: str, image: Any) -> np.ndarray:
     if not isinstance(image, np.ndarray):
         raise TypeError(f"{fn}: {name} must be a numpy array, got {type(image).__name__}")
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (1, 3)):
-        raise ValueError(
-            f"{fn}: {name} must be (H, W) grey or (H, W, 3) RGB, got shape {image.shape}"
-        )
+        raise ValueError(f"{fn}: {name} must be (H, W) grey or (H, W, 3) RGB, got shape {image.shape}")
     height, width = image.shape[:2]
     if height < 2 or width < 2:
         raise ValueError(f"{fn}: {name} must be at least 2 x 2 pixels, got {height} x {width}")
@@ -188,7 +186,7 @@ class StereoMatcher:
         precision: str = "fp32",
         threads: int | None = None,
         optimize: bool = True,
-    ) -> "StereoMatcher":
+    ) -> StereoMatcher:
         """Wrap a model that is already built (e.g. one just trained, or a stand-in in tests).
 
         Args:
@@ -299,7 +297,11 @@ class StereoMatcher:
         with self._lock, self._thread_scope():
             start = self._adapted if self.adapt_carry and self._adapted is not None else self.model
             result = adapt_to_pair(
-                start, tensor(left_rgb), tensor(right_rgb), steps=self.adapt_steps, precision=self.precision,
+                start,
+                tensor(left_rgb),
+                tensor(right_rgb),
+                steps=self.adapt_steps,
+                precision=self.precision,
                 optimize=self.optimize and start is self.model,
             )
             self.last_adaptation = result.record
@@ -389,11 +391,7 @@ class StereoMatcher:
             return self._compute_adapted(left_rgb, right_rgb)
         height, width = left_rgb.shape[:2]
         padded = self.padded_size(height, width)
-        autocast = (
-            torch.autocast("cpu", dtype=torch.bfloat16)
-            if self.precision == "bf16"
-            else contextlib.nullcontext()
-        )
+        autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else contextlib.nullcontext()
         with self._lock:
             network = self.network  # built outside inference mode: its weights stay normal tensors
             # Inference mode around the buffers too: tensors made in it can only be written in it.

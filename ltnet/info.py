@@ -14,8 +14,17 @@ __all__ = ["runtime_info"]
 _NATIVE_OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
 # CPU flags (from /proc/cpuinfo) that decide which fp32 / bf16 kernels oneDNN can use.
 _CPU_FLAGS = (
-    "avx2", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16", "avx512_fp16",
-    "amx_tile", "amx_bf16", "amx_int8", "amx_fp16",
+    "avx2",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+    "amx_fp16",
 )
 
 
@@ -44,6 +53,7 @@ def runtime_info() -> dict[str, str]:
         ``default_weights``, ``threads``, ``cpu``, ``cpu_capability``, ``cpu_flags``.
     """
     import ltnet
+
     from . import _extension
 
     try:

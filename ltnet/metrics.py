@@ -76,7 +76,9 @@ def _squeeze_image(value: torch.Tensor, name: str) -> torch.Tensor:
     while value.dim() > 2 and value.shape[0] == 1:
         value = value[0]
     if value.dim() != 2:
-        raise ValueError(f"disparity_metrics: {name} must be (H, W), (1, H, W) or (1, 1, H, W), got {tuple(value.shape)}")
+        raise ValueError(
+            f"disparity_metrics: {name} must be (H, W), (1, H, W) or (1, 1, H, W), got {tuple(value.shape)}"
+        )
     return value
 
 
@@ -140,7 +142,9 @@ def disparity_metrics(
         if value is not None:
             masks[name] = _squeeze_image(_tensor(value, name), name)
             if masks[name].shape != gt.shape:
-                raise ValueError(f"disparity_metrics: {name} {tuple(masks[name].shape)} must have gt's shape {tuple(gt.shape)}")
+                raise ValueError(
+                    f"disparity_metrics: {name} {tuple(masks[name].shape)} must have gt's shape {tuple(gt.shape)}"
+                )
     mask = evaluation_mask(gt, masks.get("valid"), masks.get("water"), max_disp, exclude_water)
     # float64: sums over millions of pixels keep their digits.
     target = gt[mask].double()
@@ -180,14 +184,17 @@ def batch_metrics(
     """
     if pred.dim() not in (3, 4) or pred.shape[0] != gt.shape[0]:
         raise ValueError(
-            f"batch_metrics: pred must be (B, 1, H, W) or (B, H, W) with gt's batch, got {tuple(pred.shape)} and {tuple(gt.shape)}"
+            f"batch_metrics: pred must be (B, 1, H, W) or (B, H, W) with gt's batch, "
+            f"got {tuple(pred.shape)} and {tuple(gt.shape)}"
         )
     return [
         disparity_metrics(
-            pred[b], gt[b],
+            pred[b],
+            gt[b],
             None if valid is None else valid[b],
             None if water is None else water[b],
-            max_disp, exclude_water,
+            max_disp,
+            exclude_water,
         )
         for b in range(pred.shape[0])
     ]

@@ -18,7 +18,6 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
 
 from .inference import StereoMatcher
 from .io.calibration import Calibration
@@ -30,7 +29,7 @@ __all__ = ["Prediction", "predict_pairs", "predict_folder"]
 PathLike = str | os.PathLike
 # A matcher, a function that builds one (called once the inputs are checked), or None for
 # StereoMatcher() with the shipped weights.
-MatcherLike = Union[StereoMatcher, Callable[[], StereoMatcher], None]
+MatcherLike = StereoMatcher | Callable[[], StereoMatcher] | None
 
 
 @dataclass(frozen=True)
@@ -64,9 +63,7 @@ def _check(
     out_dir = Path(out_dir)
     inputs = {path.parent.resolve() for pair in pairs for path in (pair.left, pair.right)}
     if out_dir.resolve() in inputs:
-        raise ValueError(
-            f"{fn}: out_dir must not be an input folder (its images would be overwritten): {out_dir}"
-        )
+        raise ValueError(f"{fn}: out_dir must not be an input folder (its images would be overwritten): {out_dir}")
     return pairs, kinds, out_dir
 
 
@@ -138,8 +135,13 @@ def predict_pairs(
         disparity = matcher.compute(left, right)
         seconds = time.perf_counter() - start
         files = write_outputs(
-            disparity, out_dir / pair.name, kinds,
-            calibration=calibration, image=left, vmax=vmax, ply_binary=ply_binary,
+            disparity,
+            out_dir / pair.name,
+            kinds,
+            calibration=calibration,
+            image=left,
+            vmax=vmax,
+            ply_binary=ply_binary,
         )
         done.append(Prediction(pair, files, disparity.shape, seconds))
     return done
@@ -187,6 +189,12 @@ def predict_folder(
         OSError, DataFormatError: an image cannot be read or a file cannot be written.
     """
     return predict_pairs(
-        pair_folders(left_dir, right_dir), out_dir, matcher, outputs,
-        calibration=calibration, vmax=vmax, ply_binary=ply_binary, progress=progress,
+        pair_folders(left_dir, right_dir),
+        out_dir,
+        matcher,
+        outputs,
+        calibration=calibration,
+        vmax=vmax,
+        ply_binary=ply_binary,
+        progress=progress,
     )

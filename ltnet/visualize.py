@@ -117,8 +117,7 @@ def write_ply(
         colors = np.asarray(colors)
         if colors.shape != points.shape or colors.dtype != np.uint8:
             raise ValueError(
-                f"write_ply: colors must be (N, 3) uint8 like points {points.shape}, got "
-                f"{colors.shape} {colors.dtype}"
+                f"write_ply: colors must be (N, 3) uint8 like points {points.shape}, got {colors.shape} {colors.dtype}"
             )
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     vertices = np.empty(len(points), dtype=fields)

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from op_cases import DTYPES, FULL_PRECISION_DTYPES, TOLERANCES, dtype_id
 
 SHARED_ENV = "LTNET_SHARED"

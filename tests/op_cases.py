@@ -168,8 +168,7 @@ def _correlation_volumes_backward_samples(dtype: torch.dtype = torch.float64) ->
     for name, (left, right, max_disp) in _correlation_volumes_samples(dtype):
         B, _, H, W = left.shape
         grad_left, grad_right = (
-            torch.randn((B, 1, max_disp, H, W), generator=generator, dtype=torch.float64).to(dtype)
-            for _ in range(2)
+            torch.randn((B, 1, max_disp, H, W), generator=generator, dtype=torch.float64).to(dtype) for _ in range(2)
         )
         cases.append((name, (grad_left, grad_right, left, right, max_disp)))
     return cases
@@ -185,50 +184,118 @@ def _correlation_volumes_thread_inputs() -> tuple:
 # (id, make_args, exception, message) for one wrong argument each; the wrapper and the C++ kernel
 # must both raise it (the C++ text uses "Float" where Python says "torch.float32", hence the regexes).
 _CORRELATION_VOLUMES_BAD_INPUTS = [
-    ("feat_left_rank_3", lambda: (ones(4, 3, 8), ones(1, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_left must be (B, C, H, W), got (4, 3, 8)")),
-    ("feat_right_rank_5", lambda: (ones(1, 4, 3, 8), ones(1, 1, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must be (B, C, H, W), got (1, 1, 4, 3, 8)")),
-    ("mismatched_batch", lambda: (ones(1, 4, 3, 8), ones(2, 4, 3, 8), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must have the shape of feat_left (1, 4, 3, 8), got (2, 4, 3, 8)")),
-    ("mismatched_channels", lambda: (ones(1, 4, 3, 8), ones(1, 5, 3, 8), 2), ValueError,
-     re.escape("feat_right must have the shape of feat_left")),
-    ("mismatched_width", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 7), 2), ValueError,
-     re.escape("feat_right must have the shape of feat_left")),
-    ("mismatched_dtype", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8, dtype=torch.float64), 2), TypeError,
-     r"correlation_volumes: feat_right must have the dtype of feat_left \((torch\.float32|Float)\)"),
-    ("mismatched_device", lambda: (ones(1, 4, 3, 8), torch.ones(1, 4, 3, 8, device="meta"), 2), ValueError,
-     re.escape("correlation_volumes: feat_right must be on the device of feat_left (cpu), got meta")),
-    ("integer_dtype", lambda: (torch.ones(1, 4, 3, 8, dtype=torch.int64),) * 2 + (2,), TypeError,
-     "correlation_volumes: feat_left must be float32, float64 or bfloat16, got"),
-    ("float16_dtype", lambda: (torch.ones(1, 4, 3, 8, dtype=torch.float16),) * 2 + (2,), TypeError,
-     "correlation_volumes: feat_left must be float32, float64 or bfloat16, got"),
-    ("max_disp_0", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 0), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 0")),
-    ("max_disp_negative", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), -3), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got -3")),
-    ("max_disp_above_width", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 9), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9")),
-    ("max_disp_huge", lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2**62), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got")),
-    ("width_0", lambda: (ones(1, 4, 3, 0), ones(1, 4, 3, 0), 1), ValueError,
-     re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 0], got 1")),
+    (
+        "feat_left_rank_3",
+        lambda: (ones(4, 3, 8), ones(1, 4, 3, 8), 2),
+        ValueError,
+        re.escape("correlation_volumes: feat_left must be (B, C, H, W), got (4, 3, 8)"),
+    ),
+    (
+        "feat_right_rank_5",
+        lambda: (ones(1, 4, 3, 8), ones(1, 1, 4, 3, 8), 2),
+        ValueError,
+        re.escape("correlation_volumes: feat_right must be (B, C, H, W), got (1, 1, 4, 3, 8)"),
+    ),
+    (
+        "mismatched_batch",
+        lambda: (ones(1, 4, 3, 8), ones(2, 4, 3, 8), 2),
+        ValueError,
+        re.escape("correlation_volumes: feat_right must have the shape of feat_left (1, 4, 3, 8), got (2, 4, 3, 8)"),
+    ),
+    (
+        "mismatched_channels",
+        lambda: (ones(1, 4, 3, 8), ones(1, 5, 3, 8), 2),
+        ValueError,
+        re.escape("feat_right must have the shape of feat_left"),
+    ),
+    (
+        "mismatched_width",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 7), 2),
+        ValueError,
+        re.escape("feat_right must have the shape of feat_left"),
+    ),
+    (
+        "mismatched_dtype",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8, dtype=torch.float64), 2),
+        TypeError,
+        r"correlation_volumes: feat_right must have the dtype of feat_left \((torch\.float32|Float)\)",
+    ),
+    (
+        "mismatched_device",
+        lambda: (ones(1, 4, 3, 8), torch.ones(1, 4, 3, 8, device="meta"), 2),
+        ValueError,
+        re.escape("correlation_volumes: feat_right must be on the device of feat_left (cpu), got meta"),
+    ),
+    (
+        "integer_dtype",
+        lambda: (torch.ones(1, 4, 3, 8, dtype=torch.int64),) * 2 + (2,),
+        TypeError,
+        "correlation_volumes: feat_left must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "float16_dtype",
+        lambda: (torch.ones(1, 4, 3, 8, dtype=torch.float16),) * 2 + (2,),
+        TypeError,
+        "correlation_volumes: feat_left must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "max_disp_0",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 0),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 0"),
+    ),
+    (
+        "max_disp_negative",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), -3),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got -3"),
+    ),
+    (
+        "max_disp_above_width",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 9),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9"),
+    ),
+    (
+        "max_disp_huge",
+        lambda: (ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2**62),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got"),
+    ),
+    (
+        "width_0",
+        lambda: (ones(1, 4, 3, 0), ones(1, 4, 3, 0), 1),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 0], got 1"),
+    ),
 ]
 
 # Calls of the backward op with gradients that do not fit (only reachable through torch.ops).
 _CORRELATION_VOLUMES_BACKWARD_BAD_INPUTS = [
-    ("grad_left_wrong_shape",
-     lambda: (ones(1, 1, 2, 3, 7), ones(1, 1, 2, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
-    ("grad_right_wrong_max_disp",
-     lambda: (ones(1, 1, 2, 3, 8), ones(1, 1, 3, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)")),
-    ("grad_rank_4",
-     lambda: (ones(1, 2, 3, 8), ones(1, 2, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
-     ValueError, re.escape("_correlation_volumes_backward: grad_left and grad_right must be")),
-    ("max_disp_above_width",
-     lambda: (ones(1, 1, 9, 3, 8), ones(1, 1, 9, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 9),
-     ValueError, re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9")),
+    (
+        "grad_left_wrong_shape",
+        lambda: (ones(1, 1, 2, 3, 7), ones(1, 1, 2, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
+        ValueError,
+        re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)"),
+    ),
+    (
+        "grad_right_wrong_max_disp",
+        lambda: (ones(1, 1, 2, 3, 8), ones(1, 1, 3, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
+        ValueError,
+        re.escape("_correlation_volumes_backward: grad_left and grad_right must be (1, 1, 2, 3, 8)"),
+    ),
+    (
+        "grad_rank_4",
+        lambda: (ones(1, 2, 3, 8), ones(1, 2, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 2),
+        ValueError,
+        re.escape("_correlation_volumes_backward: grad_left and grad_right must be"),
+    ),
+    (
+        "max_disp_above_width",
+        lambda: (ones(1, 1, 9, 3, 8), ones(1, 1, 9, 3, 8), ones(1, 4, 3, 8), ones(1, 4, 3, 8), 9),
+        ValueError,
+        re.escape("correlation_volumes: max_disp must be in [1, W] = [1, 8], got 9"),
+    ),
 ]
 
 
@@ -296,40 +363,99 @@ _TARGET_MISMATCH = re.escape(
 )
 # (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
 _GEOMETRY_TARGET_VOLUME_BAD_INPUTS = [
-    ("attn_rank_4", lambda: (ones(1, 3, 2, 6), ones(1, 3, 2, 6), "left"), ValueError,
-     re.escape("geometry_target_volume: attn must be (B, C, D, H, W), got (1, 3, 2, 6)")),
-    ("target_rank_5", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 4, 2, 6), "left"), ValueError,
-     re.escape("geometry_target_volume: target must be (B, C, H, W), got (1, 3, 4, 2, 6)")),
-    ("mismatched_batch", lambda: (ones(1, 3, 4, 2, 6), ones(2, 3, 2, 6), "left"), ValueError,
-     _TARGET_MISMATCH + re.escape(" (2, 3, 2, 6)")),
-    ("mismatched_channels", lambda: (ones(1, 3, 4, 2, 6), ones(1, 4, 2, 6), "left"), ValueError,
-     _TARGET_MISMATCH + re.escape(" (1, 4, 2, 6)")),
-    ("mismatched_height", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 3, 6), "right"), ValueError,
-     _TARGET_MISMATCH + re.escape(" (1, 3, 3, 6)")),
-    ("mismatched_width", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 5), "right"), ValueError,
-     _TARGET_MISMATCH + re.escape(" (1, 3, 2, 5)")),
-    ("mismatched_dtype", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6, dtype=torch.bfloat16), "left"), TypeError,
-     r"geometry_target_volume: target must have the dtype of attn \((torch\.float32|Float)\)"),
-    ("mismatched_device", lambda: (ones(1, 3, 4, 2, 6), torch.ones(1, 3, 2, 6, device="meta"), "left"), ValueError,
-     re.escape("geometry_target_volume: target must be on the device of attn (cpu), got meta")),
-    ("integer_dtype", lambda: (torch.ones(1, 3, 4, 2, 6, dtype=torch.int32), torch.ones(1, 3, 2, 6, dtype=torch.int32),
-                               "left"), TypeError,
-     "geometry_target_volume: attn must be float32, float64 or bfloat16, got"),
-    ("unknown_side", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "up"), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got "up"')),
-    ("side_is_case_sensitive", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "Left"), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got "Left"')),
-    ("empty_side", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), ""), ValueError,
-     re.escape('geometry_target_volume: side must be "left" or "right", got ""')),
+    (
+        "attn_rank_4",
+        lambda: (ones(1, 3, 2, 6), ones(1, 3, 2, 6), "left"),
+        ValueError,
+        re.escape("geometry_target_volume: attn must be (B, C, D, H, W), got (1, 3, 2, 6)"),
+    ),
+    (
+        "target_rank_5",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 4, 2, 6), "left"),
+        ValueError,
+        re.escape("geometry_target_volume: target must be (B, C, H, W), got (1, 3, 4, 2, 6)"),
+    ),
+    (
+        "mismatched_batch",
+        lambda: (ones(1, 3, 4, 2, 6), ones(2, 3, 2, 6), "left"),
+        ValueError,
+        _TARGET_MISMATCH + re.escape(" (2, 3, 2, 6)"),
+    ),
+    (
+        "mismatched_channels",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 4, 2, 6), "left"),
+        ValueError,
+        _TARGET_MISMATCH + re.escape(" (1, 4, 2, 6)"),
+    ),
+    (
+        "mismatched_height",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 3, 6), "right"),
+        ValueError,
+        _TARGET_MISMATCH + re.escape(" (1, 3, 3, 6)"),
+    ),
+    (
+        "mismatched_width",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 5), "right"),
+        ValueError,
+        _TARGET_MISMATCH + re.escape(" (1, 3, 2, 5)"),
+    ),
+    (
+        "mismatched_dtype",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6, dtype=torch.bfloat16), "left"),
+        TypeError,
+        r"geometry_target_volume: target must have the dtype of attn \((torch\.float32|Float)\)",
+    ),
+    (
+        "mismatched_device",
+        lambda: (ones(1, 3, 4, 2, 6), torch.ones(1, 3, 2, 6, device="meta"), "left"),
+        ValueError,
+        re.escape("geometry_target_volume: target must be on the device of attn (cpu), got meta"),
+    ),
+    (
+        "integer_dtype",
+        lambda: (torch.ones(1, 3, 4, 2, 6, dtype=torch.int32), torch.ones(1, 3, 2, 6, dtype=torch.int32), "left"),
+        TypeError,
+        "geometry_target_volume: attn must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "unknown_side",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "up"),
+        ValueError,
+        re.escape('geometry_target_volume: side must be "left" or "right", got "up"'),
+    ),
+    (
+        "side_is_case_sensitive",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "Left"),
+        ValueError,
+        re.escape('geometry_target_volume: side must be "left" or "right", got "Left"'),
+    ),
+    (
+        "empty_side",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), ""),
+        ValueError,
+        re.escape('geometry_target_volume: side must be "left" or "right", got ""'),
+    ),
 ]
 
 _GEOMETRY_TARGET_VOLUME_BACKWARD_BAD_INPUTS = [
-    ("grad_out_wrong_shape", lambda: (ones(1, 3, 3, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "left"),
-     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 3, 2, 6)")),
-    ("grad_out_rank_4", lambda: (ones(1, 3, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "right"),
-     ValueError, re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 2, 6)")),
-    ("unknown_side", lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "up"),
-     ValueError, re.escape('geometry_target_volume: side must be "left" or "right", got "up"')),
+    (
+        "grad_out_wrong_shape",
+        lambda: (ones(1, 3, 3, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "left"),
+        ValueError,
+        re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 3, 2, 6)"),
+    ),
+    (
+        "grad_out_rank_4",
+        lambda: (ones(1, 3, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "right"),
+        ValueError,
+        re.escape("_geometry_target_volume_backward: grad_out must be (1, 3, 4, 2, 6), got (1, 3, 2, 6)"),
+    ),
+    (
+        "unknown_side",
+        lambda: (ones(1, 3, 4, 2, 6), ones(1, 3, 4, 2, 6), ones(1, 3, 2, 6), "up"),
+        ValueError,
+        re.escape('geometry_target_volume: side must be "left" or "right", got "up"'),
+    ),
 ]
 
 
@@ -385,37 +511,93 @@ def _topk_soft_argmin_thread_inputs() -> tuple:
 
 # (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
 _TOPK_SOFT_ARGMIN_BAD_INPUTS = [
-    ("cost_rank_3", lambda: (ones(6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (6, 3, 4)")),
-    ("cost_rank_5", lambda: (ones(1, 1, 6, 3, 4), 2), ValueError,
-     re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (1, 1, 6, 3, 4)")),
-    ("integer_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.int64), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("bool_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.bool), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("float16_dtype", lambda: (torch.ones(1, 6, 3, 4, dtype=torch.float16), 2), TypeError,
-     "topk_soft_argmin: cost must be float32, float64 or bfloat16, got"),
-    ("k_0", lambda: (ones(1, 6, 3, 4), 0), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 0")),
-    ("k_negative", lambda: (ones(1, 6, 3, 4), -1), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got -1")),
-    ("k_exceeds_disparities", lambda: (ones(1, 6, 3, 4), 7), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7")),
-    ("k_huge", lambda: (ones(1, 6, 3, 4), 2**62), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got")),
-    ("no_disparities", lambda: (ones(1, 0, 3, 4), 1), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 0], got 1")),
+    (
+        "cost_rank_3",
+        lambda: (ones(6, 3, 4), 2),
+        ValueError,
+        re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (6, 3, 4)"),
+    ),
+    (
+        "cost_rank_5",
+        lambda: (ones(1, 1, 6, 3, 4), 2),
+        ValueError,
+        re.escape("topk_soft_argmin: cost must be (B, D, H, W), got (1, 1, 6, 3, 4)"),
+    ),
+    (
+        "integer_dtype",
+        lambda: (torch.ones(1, 6, 3, 4, dtype=torch.int64), 2),
+        TypeError,
+        "topk_soft_argmin: cost must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "bool_dtype",
+        lambda: (torch.ones(1, 6, 3, 4, dtype=torch.bool), 2),
+        TypeError,
+        "topk_soft_argmin: cost must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "float16_dtype",
+        lambda: (torch.ones(1, 6, 3, 4, dtype=torch.float16), 2),
+        TypeError,
+        "topk_soft_argmin: cost must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "k_0",
+        lambda: (ones(1, 6, 3, 4), 0),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 0"),
+    ),
+    (
+        "k_negative",
+        lambda: (ones(1, 6, 3, 4), -1),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got -1"),
+    ),
+    (
+        "k_exceeds_disparities",
+        lambda: (ones(1, 6, 3, 4), 7),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7"),
+    ),
+    (
+        "k_huge",
+        lambda: (ones(1, 6, 3, 4), 2**62),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got"),
+    ),
+    (
+        "no_disparities",
+        lambda: (ones(1, 0, 3, 4), 1),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 0], got 1"),
+    ),
 ]
 
 _TOPK_SOFT_ARGMIN_BACKWARD_BAD_INPUTS = [
-    ("grad_out_wrong_channels", lambda: (ones(1, 2, 3, 4), ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 2, 3, 4)")),
-    ("grad_out_wrong_width", lambda: (ones(1, 1, 3, 5), ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
-    ("grad_out_rank_3", lambda: (ones(1, 3, 4), ones(1, 6, 3, 4), 2), ValueError,
-     re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 3, 4)")),
-    ("k_exceeds_disparities", lambda: (ones(1, 1, 3, 4), ones(1, 6, 3, 4), 7), ValueError,
-     re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7")),
+    (
+        "grad_out_wrong_channels",
+        lambda: (ones(1, 2, 3, 4), ones(1, 6, 3, 4), 2),
+        ValueError,
+        re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 2, 3, 4)"),
+    ),
+    (
+        "grad_out_wrong_width",
+        lambda: (ones(1, 1, 3, 5), ones(1, 6, 3, 4), 2),
+        ValueError,
+        re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 1, 3, 5)"),
+    ),
+    (
+        "grad_out_rank_3",
+        lambda: (ones(1, 3, 4), ones(1, 6, 3, 4), 2),
+        ValueError,
+        re.escape("_topk_soft_argmin_backward: grad_out must be (1, 1, 3, 4), got (1, 3, 4)"),
+    ),
+    (
+        "k_exceeds_disparities",
+        lambda: (ones(1, 1, 3, 4), ones(1, 6, 3, 4), 7),
+        ValueError,
+        re.escape("topk_soft_argmin: k must be in [1, D] = [1, 6], got 7"),
+    ),
 ]
 
 
@@ -489,36 +671,88 @@ def _forward_warp_thread_inputs() -> tuple:
 
 # (id, make_args, exception, message): one wrong argument each; wrapper and C++ kernel both raise it.
 _FORWARD_WARP_BAD_INPUTS = [
-    ("disp_rank_3", lambda: (ones(1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 3, 4)")),
-    ("disp_rank_5", lambda: (ones(1, 1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 1, 1, 3, 4)")),
-    ("disp_two_channels", lambda: (ones(1, 2, 3, 4), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 2, 3, 4)")),
-    ("integer_dtype", lambda: (torch.ones(1, 1, 3, 4, dtype=torch.int64), "left", "nearest"), TypeError,
-     "forward_warp: disp must be float32, float64 or bfloat16, got"),
-    ("uint8_dtype", lambda: (torch.ones(1, 1, 3, 4, dtype=torch.uint8), "right", "floor"), TypeError,
-     "forward_warp: disp must be float32, float64 or bfloat16, got"),
-    ("unknown_to", lambda: (ones(1, 1, 3, 4), "up", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "up"')),
-    ("to_is_case_sensitive", lambda: (ones(1, 1, 3, 4), "Right", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "Right"')),
-    ("unknown_rounding", lambda: (ones(1, 1, 3, 4), "left", "round"), ValueError,
-     re.escape('forward_warp: rounding must be "nearest" or "floor", got "round"')),
-    ("empty_rounding", lambda: (ones(1, 1, 3, 4), "left", ""), ValueError,
-     re.escape('forward_warp: rounding must be "nearest" or "floor", got ""')),
+    (
+        "disp_rank_3",
+        lambda: (ones(1, 3, 4), "left", "nearest"),
+        ValueError,
+        re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 3, 4)"),
+    ),
+    (
+        "disp_rank_5",
+        lambda: (ones(1, 1, 1, 3, 4), "left", "nearest"),
+        ValueError,
+        re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 1, 1, 3, 4)"),
+    ),
+    (
+        "disp_two_channels",
+        lambda: (ones(1, 2, 3, 4), "left", "nearest"),
+        ValueError,
+        re.escape("forward_warp: disp must be (B, 1, H, W), got (1, 2, 3, 4)"),
+    ),
+    (
+        "integer_dtype",
+        lambda: (torch.ones(1, 1, 3, 4, dtype=torch.int64), "left", "nearest"),
+        TypeError,
+        "forward_warp: disp must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "uint8_dtype",
+        lambda: (torch.ones(1, 1, 3, 4, dtype=torch.uint8), "right", "floor"),
+        TypeError,
+        "forward_warp: disp must be float32, float64 or bfloat16, got",
+    ),
+    (
+        "unknown_to",
+        lambda: (ones(1, 1, 3, 4), "up", "nearest"),
+        ValueError,
+        re.escape('forward_warp: to must be "left" or "right", got "up"'),
+    ),
+    (
+        "to_is_case_sensitive",
+        lambda: (ones(1, 1, 3, 4), "Right", "nearest"),
+        ValueError,
+        re.escape('forward_warp: to must be "left" or "right", got "Right"'),
+    ),
+    (
+        "unknown_rounding",
+        lambda: (ones(1, 1, 3, 4), "left", "round"),
+        ValueError,
+        re.escape('forward_warp: rounding must be "nearest" or "floor", got "round"'),
+    ),
+    (
+        "empty_rounding",
+        lambda: (ones(1, 1, 3, 4), "left", ""),
+        ValueError,
+        re.escape('forward_warp: rounding must be "nearest" or "floor", got ""'),
+    ),
     # zero strides: refused before anything is allocated or read
-    ("disp_wider_than_2_32_minus_1", lambda: (ones(1, 1, 1, 1).expand(1, 1, 2, 2**32), "left", "nearest"), ValueError,
-     re.escape("forward_warp: disp must be at most 4294967295 columns wide (W), got (1, 1, 2, 4294967296)")),
+    (
+        "disp_wider_than_2_32_minus_1",
+        lambda: (ones(1, 1, 1, 1).expand(1, 1, 2, 2**32), "left", "nearest"),
+        ValueError,
+        re.escape("forward_warp: disp must be at most 4294967295 columns wide (W), got (1, 1, 2, 4294967296)"),
+    ),
 ]
 
 _FORWARD_WARP_BACKWARD_BAD_INPUTS = [
-    ("grad_warped_wrong_width", lambda: (ones(1, 1, 3, 5), ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 1, 3, 5)")),
-    ("grad_warped_rank_3", lambda: (ones(1, 3, 4), ones(1, 1, 3, 4), "left", "nearest"), ValueError,
-     re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 3, 4)")),
-    ("unknown_to", lambda: (ones(1, 1, 3, 4), ones(1, 1, 3, 4), "up", "nearest"), ValueError,
-     re.escape('forward_warp: to must be "left" or "right", got "up"')),
+    (
+        "grad_warped_wrong_width",
+        lambda: (ones(1, 1, 3, 5), ones(1, 1, 3, 4), "left", "nearest"),
+        ValueError,
+        re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 1, 3, 5)"),
+    ),
+    (
+        "grad_warped_rank_3",
+        lambda: (ones(1, 3, 4), ones(1, 1, 3, 4), "left", "nearest"),
+        ValueError,
+        re.escape("_forward_warp_backward: grad_warped must be (1, 1, 3, 4), got (1, 3, 4)"),
+    ),
+    (
+        "unknown_to",
+        lambda: (ones(1, 1, 3, 4), ones(1, 1, 3, 4), "up", "nearest"),
+        ValueError,
+        re.escape('forward_warp: to must be "left" or "right", got "up"'),
+    ),
 ]
 
 
@@ -573,8 +807,10 @@ def extreme_inputs(op: str) -> list[tuple[str, tuple]]:
             ("no_channels", (full((1, 0, 2, 5), 0.0), full((1, 0, 2, 5), 0.0), 5)),
             ("no_rows", (full((1, 3, 0, 5), 0.0), full((1, 3, 0, 5), 0.0), 5)),
             ("width_1", (randn(3, 2, 1, 1, dtype=torch.float64), randn(3, 2, 1, 1, dtype=torch.float64), 1)),
-            ("bfloat16_max_disp_w",
-             (randn(1, 4, 2, 40, dtype=torch.bfloat16), randn(1, 4, 2, 40, dtype=torch.bfloat16), 40)),
+            (
+                "bfloat16_max_disp_w",
+                (randn(1, 4, 2, 40, dtype=torch.bfloat16), randn(1, 4, 2, 40, dtype=torch.bfloat16), 40),
+            ),
         ]
     if op == "geometry_target_volume":
         return [
@@ -611,8 +847,10 @@ def extreme_inputs(op: str) -> list[tuple[str, tuple]]:
         cases += [(f"extreme_float32_{to}", (row(row32, torch.float32), to, "nearest")) for to in ("left", "right")]
         return cases + [
             ("extreme_bfloat16", (row(row32, torch.bfloat16), "left", "floor")),
-            ("expanded", ((torch.rand(1, 1, 1, 7, generator=g) * 3).requires_grad_().expand(2, 1, 3, 7), "right",
-                          "nearest")),
+            (
+                "expanded",
+                ((torch.rand(1, 1, 1, 7, generator=g) * 3).requires_grad_().expand(2, 1, 3, 7), "right", "nearest"),
+            ),
             ("no_rows", (full((2, 1, 0, 3), 0.0), "left", "nearest")),
             ("width_0", (full((2, 1, 3, 0), 0.0), "right", "floor")),
         ]

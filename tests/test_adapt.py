@@ -125,8 +125,9 @@ def test_guard_returns_the_start_when_every_step_makes_it_worse(model, pair):
 
 @pytest.mark.parametrize("parameters", ["after_cost", "final_refinement"])
 def test_only_the_chosen_modules_change(model, pair, parameters):
-    result = adapt_to_pair(model, *pair, steps=2, lr=1e-3, precision="fp32", parameters=parameters, guard=False,
-                           optimize=False)
+    result = adapt_to_pair(
+        model, *pair, steps=2, lr=1e-3, precision="fp32", parameters=parameters, guard=False, optimize=False
+    )
     before = dict(model.named_parameters())
     changed = {name.split(".", 1)[0] for name, p in result.model.named_parameters() if not torch.equal(p, before[name])}
     assert changed and changed <= set(PARAMETER_SETS[parameters])
@@ -149,8 +150,9 @@ def test_anchors_pull_the_disparity_towards_them(model, pair):
     anchor = torch.full((1, 1, HEIGHT, WIDTH), float("inf"))
     anchor[..., ::2, ::2] = 6.0
     only_anchors = SelfSupervisedLoss(photometric=0.0, photometric_right=0.0, smoothness=0.0, anchors=1.0)
-    result = adapt_to_pair(model, *pair, steps=5, lr=1e-3, precision="fp32", loss=only_anchors, anchor=anchor,
-                           guard=False)
+    result = adapt_to_pair(
+        model, *pair, steps=5, lr=1e-3, precision="fp32", loss=only_anchors, anchor=anchor, guard=False
+    )
     start = adapt_to_pair(model, *pair, steps=0, precision="fp32")
     valid = torch.isfinite(anchor)
     assert float((result.disp - 6.0)[valid].abs().mean()) < float((start.disp - 6.0)[valid].abs().mean())

@@ -82,8 +82,17 @@ class TestPredictPair:
         out.parent.mkdir()
         code = main(
             [
-                "predict", str(left), str(right), "-o", str(out), "--max-disp", str(MAX_DISP),
-                "--save-npy", "--save-pfm", "--save-png16", str(tmp_path / "kitti.png"),
+                "predict",
+                str(left),
+                str(right),
+                "-o",
+                str(out),
+                "--max-disp",
+                str(MAX_DISP),
+                "--save-npy",
+                "--save-pfm",
+                "--save-png16",
+                str(tmp_path / "kitti.png"),
             ]
         )
         assert code == 0
@@ -103,8 +112,19 @@ class TestPredictPair:
         focal, baseline = 100.0, 0.12
         code = main(
             [
-                "predict", str(left), str(right), "-o", str(out), "--max-disp", str(MAX_DISP),
-                "--focal", str(focal), "--baseline", str(baseline), "--save-depth", "--ply",
+                "predict",
+                str(left),
+                str(right),
+                "-o",
+                str(out),
+                "--max-disp",
+                str(MAX_DISP),
+                "--focal",
+                str(focal),
+                "--baseline",
+                str(baseline),
+                "--save-depth",
+                "--ply",
             ]
         )
         assert code == 0
@@ -118,7 +138,12 @@ class TestPredictPair:
         valid = int((disp > 0).sum())  # zero disparity: at infinity, skipped
         assert vertex_count(header) == valid
         assert [line.split()[-1] for line in header if line.startswith("property")] == [
-            "x", "y", "z", "red", "green", "blue",
+            "x",
+            "y",
+            "z",
+            "red",
+            "green",
+            "blue",
         ]
         vertices = np.frombuffer(
             body, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")]
@@ -135,9 +160,20 @@ class TestPredictPair:
         )
         code = main(
             [
-                "predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--max-disp", "32",
-                "--calib", str(calib), "--save-depth", str(tmp_path / "depth.pfm"),
-                "--ply", str(tmp_path / "cloud.ply"), "--ply-ascii",
+                "predict",
+                str(left),
+                str(right),
+                "-o",
+                str(tmp_path / "d.png"),
+                "--max-disp",
+                "32",
+                "--calib",
+                str(calib),
+                "--save-depth",
+                str(tmp_path / "depth.pfm"),
+                "--ply",
+                str(tmp_path / "cloud.ply"),
+                "--ply-ascii",
             ]
         )
         assert code == 0
@@ -162,8 +198,18 @@ class TestPredictPair:
         out = tmp_path / "d.png"
         code = main(
             [
-                "predict", str(left), str(right), "-o", str(out), "--max-disp", str(MAX_DISP),
-                "--threads", "1", "--save-npy", "--color-scale", "max-disp",
+                "predict",
+                str(left),
+                str(right),
+                "-o",
+                str(out),
+                "--max-disp",
+                str(MAX_DISP),
+                "--threads",
+                "1",
+                "--save-npy",
+                "--color-scale",
+                "max-disp",
             ]
         )
         assert code == 0
@@ -188,13 +234,25 @@ class TestPredictFolders:
         out = tmp_path / "results"
         code = main(
             [
-                "predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(out),
-                "--max-disp", "32", "--save-npy", "--save-png16",
+                "predict",
+                str(tmp_path / "left"),
+                str(tmp_path / "right"),
+                "-o",
+                str(out),
+                "--max-disp",
+                "32",
+                "--save-npy",
+                "--save-png16",
             ]
         )
         assert code == 0
         assert sorted(p.name for p in out.iterdir()) == [
-            "a.npy", "a.png", "a_disp16.png", "b.npy", "b.png", "b_disp16.png",
+            "a.npy",
+            "a.png",
+            "a_disp16.png",
+            "b.npy",
+            "b.png",
+            "b_disp16.png",
         ]
         stdout = capsys.readouterr().out
         assert "a.png" in stdout and "b.png" in stdout and "s per pair" in stdout
@@ -203,8 +261,13 @@ class TestPredictFolders:
         write_pair(tmp_path)
         code = main(
             [
-                "predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(tmp_path / "o"),
-                "--save-npy", str(tmp_path / "x.npy"),
+                "predict",
+                str(tmp_path / "left"),
+                str(tmp_path / "right"),
+                "-o",
+                str(tmp_path / "o"),
+                "--save-npy",
+                str(tmp_path / "x.npy"),
             ]
         )
         assert code == 2
@@ -216,9 +279,7 @@ class TestPredictDemo:
         # The real pair is 500 x 741; a crop keeps the test fast (the loader has its own test).
         left, right, gt = ltnet.io.demo.load_demo_pair()
         crop = (slice(200, 240), slice(300, 370))
-        monkeypatch.setattr(
-            ltnet.io.demo, "load_demo_pair", lambda: (left[crop], right[crop], gt[crop])
-        )
+        monkeypatch.setattr(ltnet.io.demo, "load_demo_pair", lambda: (left[crop], right[crop], gt[crop]))
         out = tmp_path / "demo" / "moto.png"
         assert main(["predict", "--demo", "-o", str(out), "--max-disp", "64", "--ply"]) == 0
         assert out.is_file() and (tmp_path / "demo" / "moto.ply").is_file()
@@ -267,7 +328,10 @@ class TestErrors:
     def test_missing_file_through_python_m_has_no_traceback(self, tmp_path):
         result = subprocess.run(
             [sys.executable, "-m", "ltnet", "predict", "nope_l.png", "nope_r.png", "-o", str(tmp_path / "d.png")],
-            capture_output=True, text=True, cwd=tmp_path, timeout=120,
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            timeout=120,
         )
         assert result.returncode == 2
         assert "nope_l.png" in result.stderr and "Traceback" not in result.stderr
@@ -345,8 +409,14 @@ def test_folder_mode_names_a_missing_calibration_file_before_any_work(tmp_path, 
     out = tmp_path / "out"
     code = main(
         [
-            "predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(out), "--ply",
-            "--calib", str(tmp_path / "missing_calib.txt"),
+            "predict",
+            str(tmp_path / "left"),
+            str(tmp_path / "right"),
+            "-o",
+            str(out),
+            "--ply",
+            "--calib",
+            str(tmp_path / "missing_calib.txt"),
         ]
     )
     assert code == 2

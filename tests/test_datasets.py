@@ -153,7 +153,7 @@ def usv_root(tmp_path: Path) -> Path:
         (images / "Disp_Map").mkdir(exist_ok=True)
         cv2.imwrite(str(images / "Disp_Map" / f"{name}.png"), raw)
         seg = np.full((H, W, 3), (0, 0, 128), np.uint8)  # BGR: red channel 128 = not water
-        seg[H // 2:] = (128, 0, 0)  # red channel 0 = water (the bottom half)
+        seg[H // 2 :] = (128, 0, 0)  # red channel 0 = water (the bottom half)
         (root / "Segmentation" / "Left_Img_Rectified_Seg_gt").mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(root / "Segmentation" / "Left_Img_Rectified_Seg_gt" / f"{name}.png"), seg)
     return root
@@ -168,7 +168,7 @@ class TestUsvInland:
         assert sample["valid"].sum() == 3 * 6
         torch.testing.assert_close(sample["disp"][0, 2, 3], torch.tensor(102 / 255 * 50))
         assert sample["water"].shape == (1, H, W)
-        assert sample["water"][0, H // 2:].all() and not sample["water"][0, : H // 2].any()
+        assert sample["water"][0, H // 2 :].all() and not sample["water"][0, : H // 2].any()
 
     def test_accepts_the_low_res_folder_as_root(self, usv_root):
         assert len(USVInland(usv_root / "Low_Res_640_320", water=False)) == len(USV_NAMES)
@@ -233,10 +233,13 @@ class TestSpring:
 # ------------------------------------------------------------------------------------------ KITTI
 
 
-@pytest.mark.parametrize("year,dirs", [
-    (2012, ("colored_0", "colored_1", "disp_occ", "disp_noc")),
-    (2015, ("image_2", "image_3", "disp_occ_0", "disp_noc_0")),
-])
+@pytest.mark.parametrize(
+    "year,dirs",
+    [
+        (2012, ("colored_0", "colored_1", "disp_occ", "disp_noc")),
+        (2015, ("image_2", "image_3", "disp_occ_0", "disp_noc_0")),
+    ],
+)
 def test_kitti_reads_the_published_layout(tmp_path, year, dirs):
     left, right, occ, noc = dirs
     base = tmp_path / "training"

@@ -121,18 +121,33 @@ class TestWriteOutputsChecksFirst:
     @pytest.mark.parametrize(
         "kwargs, error, match",
         [
-            ({"kinds": ("png", "tiff")}, ValueError,
-             "unknown output kind 'tiff'; known: png, npy, pfm, png16, depth, ply"),
+            (
+                {"kinds": ("png", "tiff")},
+                ValueError,
+                "unknown output kind 'tiff'; known: png, npy, pfm, png16, depth, ply",
+            ),
             ({"kinds": ()}, ValueError, "no output kinds given"),
             ({"kinds": ("png", "ply")}, ValueError, "write_outputs: ply needs a calibration"),
             ({"kinds": ("depth", "ply")}, ValueError, "depth and ply need a calibration"),
             ({"kinds": ("depth",), "calibration": {"focal": 1}}, TypeError, "calibration must be a Calibration"),
-            ({"kinds": ("png", "depth"), "calibration": CALIB, "paths": {"depth": "d.txt"}}, ValueError,
-             r"the depth file must end in .npy or .pfm, got d.txt"),
-            ({"kinds": ("png",), "paths": {"npy": "x.npy"}}, ValueError,
-             "paths gives a file for 'npy', which is not among"),
-            ({"kinds": ("png", "depth"), "calibration": Calibration(focal=1.0, baseline_m=1.0, width=W + 1, height=H)},
-             ValueError, "is for 9 x 6 images, got 8 x 6"),
+            (
+                {"kinds": ("png", "depth"), "calibration": CALIB, "paths": {"depth": "d.txt"}},
+                ValueError,
+                r"the depth file must end in .npy or .pfm, got d.txt",
+            ),
+            (
+                {"kinds": ("png",), "paths": {"npy": "x.npy"}},
+                ValueError,
+                "paths gives a file for 'npy', which is not among",
+            ),
+            (
+                {
+                    "kinds": ("png", "depth"),
+                    "calibration": Calibration(focal=1.0, baseline_m=1.0, width=W + 1, height=H),
+                },
+                ValueError,
+                "is for 9 x 6 images, got 8 x 6",
+            ),
         ],
     )
     def test_raises_naming_the_problem_and_writes_nothing(self, tmp_path, kwargs, error, match):

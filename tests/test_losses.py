@@ -46,7 +46,12 @@ def hand_case():
     batch = {"disp": gt, "valid": valid, "disp_right": disp_right, "valid_right": valid_right}
     # 30 supervised full-resolution pixels: 28 x 0.125 + 2 x 1.5 = 6.5.
     expected = {
-        "final": 6.5 / 30, "lrr": 0.0625, "left_8": 0.75, "left_16": 0.25, "right_8": 1.5, "right_16": 0.0,
+        "final": 6.5 / 30,
+        "lrr": 0.0625,
+        "left_8": 0.75,
+        "left_16": 0.25,
+        "right_8": 1.5,
+        "right_16": 0.0,
     }
     return outputs, batch, expected
 

@@ -17,12 +17,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from op_cases import CASES, OPS, extreme_inputs, outputs_of, run_with_gradients
 
 import ltnet
 import ltnet._extension
 import ltnet.ops
-
-from op_cases import CASES, OPS, extreme_inputs, outputs_of, run_with_gradients
 
 TESTS_DIR = Path(__file__).resolve().parent
 SUBPROCESS_TIMEOUT_S = 180
@@ -222,7 +221,10 @@ class TestCrashSafety:
     def test_bad_and_extreme_inputs_do_not_crash_the_process(self):
         # in a subprocess, so that a segfault or an abort fails this test instead of killing pytest
         result = subprocess.run(
-            [sys.executable, "-c", CRASH_SCRIPT], capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S,
+            [sys.executable, "-c", CRASH_SCRIPT],
+            capture_output=True,
+            text=True,
+            timeout=SUBPROCESS_TIMEOUT_S,
             cwd=TESTS_DIR,
         )
         survived = re.findall(r"^(\w+) survived$", result.stdout, flags=re.M)
@@ -304,8 +306,9 @@ class TestBuild:
         nm = shutil.which("nm")
         if nm is None:
             pytest.skip("nm (binutils) is not installed")
-        symbols = subprocess.run([nm, "-D", "--undefined-only", _compiled_module()], capture_output=True,
-                                 text=True, check=True).stdout
+        symbols = subprocess.run(
+            [nm, "-D", "--undefined-only", _compiled_module()], capture_output=True, text=True, check=True
+        ).stdout
         assert re.search(r"\b(GOMP_parallel|__kmpc_fork_call)\b", symbols), "no OpenMP entry point referenced"
 
 
@@ -319,6 +322,11 @@ def _dynamic_entries(tag: str) -> list[str]:
     readelf = shutil.which("readelf")
     if readelf is None:
         pytest.skip("readelf (binutils) is not installed")
-    out = subprocess.run([readelf, "-d", _compiled_module()], capture_output=True, text=True, check=True,
-                         env={**os.environ, "LC_ALL": "C"}).stdout
+    out = subprocess.run(
+        [readelf, "-d", _compiled_module()],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "LC_ALL": "C"},
+    ).stdout
     return re.findall(rf"\({tag}\)\s+\S.*?\[(.+?)\]", out)

@@ -17,10 +17,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from op_cases import OPS, outputs_of
 
 import ltnet.ops
-
-from op_cases import OPS, outputs_of
 
 PYTHON_THREADS = 8
 CALLS_PER_THREAD = 4
@@ -87,8 +86,12 @@ class TestPythonThreads:
         # one thread raises (bad argument) while the others compute: the others are unaffected
         good = _inputs(op, 0)
         expected = _run(op, good)
-        bad = {"correlation_volumes": (good[0], good[1], 10**6), "geometry_target_volume": (good[0], good[1], "up"),
-               "topk_soft_argmin": (good[0], 0), "forward_warp": (good[0], "up", "nearest")}[op]
+        bad = {
+            "correlation_volumes": (good[0], good[1], 10**6),
+            "geometry_target_volume": (good[0], good[1], "up"),
+            "topk_soft_argmin": (good[0], 0),
+            "forward_warp": (good[0], "up", "nearest"),
+        }[op]
         outcomes: list[object] = [None] * PYTHON_THREADS
         barrier = threading.Barrier(PYTHON_THREADS)
 

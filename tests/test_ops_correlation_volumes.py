@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import math
 
+import op_cases
 import pytest
 import torch
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 import ltnet.ops
 from ltnet.ops import reference
-
-import op_cases
-from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 CASES = op_cases.CORRELATION_VOLUMES
 FORWARD = CASES.forward
@@ -44,13 +43,18 @@ def naive_correlation_volumes(feat_left: torch.Tensor, feat_right: torch.Tensor,
         return sum(l * r for l, r in zip(unit(L, b, y, x), unit(R, b, y, x - d))) / C
 
     D = max_disp
-    left = [[c(b, d, y, x) if x >= d else 0.0 for x in range(W)]
-            for b in range(B) for d in range(D) for y in range(H)]
-    right = [[c(b, d, y, x + d) if x + d < W else 0.0 for x in range(W)]
-             for b in range(B) for d in range(D) for y in range(H)]
+    left = [[c(b, d, y, x) if x >= d else 0.0 for x in range(W)] for b in range(B) for d in range(D) for y in range(H)]
+    right = [
+        [c(b, d, y, x + d) if x + d < W else 0.0 for x in range(W)]
+        for b in range(B)
+        for d in range(D)
+        for y in range(H)
+    ]
     shape = (B, 1, D, H, W)
-    return (torch.tensor(left, dtype=torch.float64).reshape(shape),
-            torch.tensor(right, dtype=torch.float64).reshape(shape))
+    return (
+        torch.tensor(left, dtype=torch.float64).reshape(shape),
+        torch.tensor(right, dtype=torch.float64).reshape(shape),
+    )
 
 
 def _pixels(vectors: list[list[float]], dtype) -> torch.Tensor:
@@ -66,14 +70,32 @@ LITERAL_TABLE = [
     ("opposite_features_give_minus_1_over_C", [[0, 1]], [[0, -1]], 1, [[-S / 2]], [[-S / 2]]),
     ("orthogonal_features_give_0", [[1, 0]], [[0, 1]], 1, [[0.0]], [[0.0]]),
     ("zero_features_give_0", [[0, 0]], [[3, 4]], 1, [[0.0]], [[0.0]]),
-    ("scale_is_normalised_away", [[3, 4]], [[6, 8]], 1,
-     [[25 / ((5 + NORM_EPS) * (10 + NORM_EPS))]], [[25 / ((5 + NORM_EPS) * (10 + NORM_EPS))]]),
+    (
+        "scale_is_normalised_away",
+        [[3, 4]],
+        [[6, 8]],
+        1,
+        [[25 / ((5 + NORM_EPS) * (10 + NORM_EPS))]],
+        [[25 / ((5 + NORM_EPS) * (10 + NORM_EPS))]],
+    ),
     # left e0 e1 e0, right e0 e0 e1: d=1 matches left x=2 with right x=1
-    ("shift_of_one_column", [[1, 0], [0, 1], [1, 0]], [[1, 0], [1, 0], [0, 1]], 2,
-     [[S / 2, 0, 0], [0, 0, S / 2]], [[S / 2, 0, 0], [0, S / 2, 0]]),
+    (
+        "shift_of_one_column",
+        [[1, 0], [0, 1], [1, 0]],
+        [[1, 0], [1, 0], [0, 1]],
+        2,
+        [[S / 2, 0, 0], [0, 0, S / 2]],
+        [[S / 2, 0, 0], [0, S / 2, 0]],
+    ),
     # every pixel equal: c = S / 2 wherever the shifted pixel exists, 0 outside the image
-    ("zero_outside_the_image", [[1, 0]] * 3, [[1, 0]] * 3, 3,
-     [[S / 2] * 3, [0, S / 2, S / 2], [0, 0, S / 2]], [[S / 2] * 3, [S / 2, S / 2, 0], [S / 2, 0, 0]]),
+    (
+        "zero_outside_the_image",
+        [[1, 0]] * 3,
+        [[1, 0]] * 3,
+        3,
+        [[S / 2] * 3, [0, S / 2, S / 2], [0, 0, S / 2]],
+        [[S / 2] * 3, [S / 2, S / 2, 0], [S / 2, 0, 0]],
+    ),
 ]
 
 

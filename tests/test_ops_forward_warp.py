@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import math
 
+import op_cases
 import pytest
 import torch
+from op_cases import INF, NAN, ones
 
 import ltnet.ops
 from ltnet.ops import reference
-
-import op_cases
-from op_cases import INF, NAN, ones
 
 CASES = op_cases.FORWARD_WARP
 FORWARD = CASES.forward
@@ -49,8 +48,10 @@ def naive_forward_warp(disp: torch.Tensor, to: str, rounding: str) -> tuple[torc
             warped.append([0.0 if v is None else v for v in best])
             valid.append([0.0 if v is None else 1.0 for v in best])
     shape = (B, 1, H, W)
-    return (torch.tensor(warped, dtype=torch.float64).reshape(shape),
-            torch.tensor(valid, dtype=torch.float64).reshape(shape))
+    return (
+        torch.tensor(warped, dtype=torch.float64).reshape(shape),
+        torch.tensor(valid, dtype=torch.float64).reshape(shape),
+    )
 
 
 # (id, one row of disp, to, rounding, warped, valid); every value is exact in bfloat16.
@@ -73,8 +74,14 @@ LITERAL_TABLE = [
     ("targets_beyond_the_right_border_are_dropped", [0, 0, 3, 0.25], "left", "nearest", [0, 0, 0, 0.25], [1, 1, 0, 1]),
     ("targets_beyond_the_left_border_are_dropped", [0, 2, 3, 0], "right", "nearest", [0, 0, 0, 0], [1, 0, 0, 1]),
     # x=2, d=-1 would land in column 3 if negative sources were not skipped
-    ("nan_inf_and_negative_sources_are_skipped", [NAN, INF, -1, 2, -INF, 0], "right", "nearest",
-     [0, 2, 0, 0, 0, 0], [0, 1, 0, 0, 0, 1]),
+    (
+        "nan_inf_and_negative_sources_are_skipped",
+        [NAN, INF, -1, 2, -INF, 0],
+        "right",
+        "nearest",
+        [0, 2, 0, 0, 0, 0],
+        [0, 1, 0, 0, 0, 1],
+    ),
     ("a_skipped_nan_does_not_win_a_collision", [1, NAN, 0], "left", "floor", [0, 1, 0], [0, 1, 1]),
     ("huge_disparities_are_dropped", [1e30, 1e38, 0, 1e30], "left", "nearest", [0, 0, 0, 0], [0, 0, 1, 0]),
 ]

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import op_cases
 import pytest
 import torch
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 import ltnet.ops
 from ltnet.ops import reference
-
-import op_cases
-from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 CASES = op_cases.GEOMETRY_TARGET_VOLUME
 FORWARD = CASES.forward
@@ -33,19 +32,35 @@ def naive_geometry_target_volume(attn: torch.Tensor, target: torch.Tensor, side:
         source = x - d if side == "left" else x + d
         return A[b][c][d][y][x] * T[b][c][y][source] if 0 <= source < W else 0.0
 
-    rows = [[value(b, c, d, y, x) for x in range(W)]
-            for b in range(B) for c in range(C) for d in range(D) for y in range(H)]
+    rows = [
+        [value(b, c, d, y, x) for x in range(W)] for b in range(B) for c in range(C) for d in range(D) for y in range(H)
+    ]
     return torch.tensor(rows, dtype=torch.float64).reshape(B, C, D, H, W)
 
 
 # (id, attn [d][x] with B = C = H = 1, target [x], side, expected [d][x])
 LITERAL_TABLE = [
-    ("left_shifts_target_right_with_zero_fill", [[1] * 4] * 3, [1, 2, 3, 4], "left",
-     [[1, 2, 3, 4], [0, 1, 2, 3], [0, 0, 1, 2]]),
-    ("right_shifts_target_left_with_zero_fill", [[1] * 4] * 3, [1, 2, 3, 4], "right",
-     [[1, 2, 3, 4], [2, 3, 4, 0], [3, 4, 0, 0]]),
-    ("attention_scales_each_bin", [[1, 1, 1], [2, 2, 2], [-1, 0, 0.5]], [4, 5, 6], "left",
-     [[4, 5, 6], [0, 8, 10], [0, 0, 2]]),
+    (
+        "left_shifts_target_right_with_zero_fill",
+        [[1] * 4] * 3,
+        [1, 2, 3, 4],
+        "left",
+        [[1, 2, 3, 4], [0, 1, 2, 3], [0, 0, 1, 2]],
+    ),
+    (
+        "right_shifts_target_left_with_zero_fill",
+        [[1] * 4] * 3,
+        [1, 2, 3, 4],
+        "right",
+        [[1, 2, 3, 4], [2, 3, 4, 0], [3, 4, 0, 0]],
+    ),
+    (
+        "attention_scales_each_bin",
+        [[1, 1, 1], [2, 2, 2], [-1, 0, 0.5]],
+        [4, 5, 6],
+        "left",
+        [[4, 5, 6], [0, 8, 10], [0, 0, 2]],
+    ),
     ("attention_outside_the_image_is_ignored", [[9, 9], [9, 9]], [1, 2], "right", [[9, 18], [18, 0]]),
     ("bins_beyond_the_width_are_zero", [[1, 1]] * 4, [3, 5], "left", [[3, 5], [0, 3], [0, 0], [0, 0]]),
 ]
@@ -88,8 +103,11 @@ class TestGeometryTargetVolume:
         attn = torch.full((1, 1, 3, 1, 3), float("nan"))
         target = torch.ones(1, 1, 1, 3)
         out = FORWARD(attn, target, side)
-        inside = (torch.arange(3).view(1, 3) >= torch.arange(3).view(3, 1)) if side == "left" else (
-            torch.arange(3).view(1, 3) + torch.arange(3).view(3, 1) < 3)
+        inside = (
+            (torch.arange(3).view(1, 3) >= torch.arange(3).view(3, 1))
+            if side == "left"
+            else (torch.arange(3).view(1, 3) + torch.arange(3).view(3, 1) < 3)
+        )
         assert out[0, 0, :, 0][~inside].eq(0).all() and out[0, 0, :, 0][inside].isnan().all()
 
     def test_matches_reference_on_expanded_zero_stride_input(self, dtype, tol):

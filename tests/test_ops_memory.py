@@ -20,11 +20,10 @@ import sys
 
 import pytest
 import torch
+from op_cases import DTYPES, OPS, outputs_of
 
 import ltnet.ops
 from ltnet.ops import _limits
-
-from op_cases import DTYPES, OPS, outputs_of
 
 try:
     from ltnet._build_info import SANITIZE
@@ -123,9 +122,10 @@ class TestDocumentedPeak:
         # docs/reliability.md: 2 B D H W s + tasks x (2 C W + 2 W) a
         left = torch.ones(2, 8, 6, 24)
         threads = torch.get_num_threads()
-        assert _limits.correlation_volumes_bytes(left, left, 6) == 2 * 2 * 6 * 6 * 24 * 4 + min(threads, 12) * (
-            2 * 8 * 24 + 2 * 24
-        ) * 4
+        assert (
+            _limits.correlation_volumes_bytes(left, left, 6)
+            == 2 * 2 * 6 * 6 * 24 * 4 + min(threads, 12) * (2 * 8 * 24 + 2 * 24) * 4
+        )
 
 
 class TestLimit:
@@ -177,8 +177,19 @@ class TestLimit:
 
     @pytest.mark.parametrize(
         "text, nbytes",
-        [("1048576", 2**20), ("512K", 512 * 2**10), ("64m", 64 * 2**20), ("2G", 2 * 2**30), ("1.5GiB", 3 * 2**29),
-         ("1TB", 2**40), (" 3 M ", 3 * 2**20), ("none", None), ("off", None), ("0", None), ("", None)],
+        [
+            ("1048576", 2**20),
+            ("512K", 512 * 2**10),
+            ("64m", 64 * 2**20),
+            ("2G", 2 * 2**30),
+            ("1.5GiB", 3 * 2**29),
+            ("1TB", 2**40),
+            (" 3 M ", 3 * 2**20),
+            ("none", None),
+            ("off", None),
+            ("0", None),
+            ("", None),
+        ],
     )
     def test_parse_limit(self, text, nbytes):
         assert _limits.parse_limit(text) == nbytes

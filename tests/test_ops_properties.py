@@ -25,15 +25,19 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
+from op_cases import DTYPES, INF, NAN, PROPERTY_GRAD_TOLERANCES, PROPERTY_TOLERANCES, detached_leaf, ones
 
 import ltnet.ops
 from ltnet.ops import reference
 
-from op_cases import DTYPES, INF, NAN, PROPERTY_GRAD_TOLERANCES, PROPERTY_TOLERANCES, detached_leaf, ones
-
 _QUIET = [HealthCheck.too_slow, HealthCheck.data_too_large]
 settings.register_profile(
-    "ci", max_examples=30, derandomize=True, database=None, deadline=None, print_blob=True,
+    "ci",
+    max_examples=30,
+    derandomize=True,
+    database=None,
+    deadline=None,
+    print_blob=True,
     suppress_health_check=_QUIET,
 )
 settings.register_profile("dev", max_examples=100, deadline=None, print_blob=True, suppress_health_check=_QUIET)
@@ -408,7 +412,9 @@ class TestIllegalArguments:
         op, call = "geometry_target_volume", ltnet.ops.geometry_target_volume
         B, C, D, H, W = data.draw(_base_shape(5))
         attn, target, side = ones(B, C, D, H, W), ones(B, C, H, W), data.draw(st.sampled_from(["left", "right"]))
-        kind = data.draw(st.sampled_from(["rank_attn", "rank_target", "target_shape", "dtype", "dtype_mismatch", "side"]))
+        kind = data.draw(
+            st.sampled_from(["rank_attn", "rank_target", "target_shape", "dtype", "dtype_mismatch", "side"])
+        )
         note(kind)
         if kind == "rank_attn":
             _check_raises(op, "attn", ValueError, call, (ones(*_other_rank(data.draw, attn.shape)), target, side))
@@ -426,8 +432,13 @@ class TestIllegalArguments:
             a, b = data.draw(st.permutations(DTYPES).map(lambda p: p[:2]))
             _check_raises(op, "target", TypeError, call, (attn.to(a), target.to(b), side))
         else:
-            _check_raises(op, "side", ValueError, call, (attn, target, data.draw(st.sampled_from(WRONG_STRINGS)
-                                                                                  .filter(lambda s: s not in ("left", "right")))))
+            _check_raises(
+                op,
+                "side",
+                ValueError,
+                call,
+                (attn, target, data.draw(st.sampled_from(WRONG_STRINGS).filter(lambda s: s not in ("left", "right")))),
+            )
 
     @given(st.data())
     def test_topk_soft_argmin_raises_naming_the_argument(self, data):

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import math
 
+import op_cases
 import pytest
 import torch
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 import ltnet.ops
 from ltnet.ops import reference
-
-import op_cases
-from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
 
 CASES = op_cases.TOPK_SOFT_ARGMIN
 FORWARD = CASES.forward
@@ -203,4 +202,3 @@ class TestTopkSoftArgmin:
         _, make_args, error, message = case
         with pytest.raises(error, match=message):
             torch.ops.ltnet._topk_soft_argmin_backward(*make_args())
-

@@ -86,8 +86,14 @@ def golden(shared_dir):
     for handle in handles:
         handle.remove()
     return {
-        "io": io, "model": model, "state": state, "module_types": module_types, "plain": plain,
-        "optimized": optimized, "fast": fast, "bn_called": called,
+        "io": io,
+        "model": model,
+        "state": state,
+        "module_types": module_types,
+        "plain": plain,
+        "optimized": optimized,
+        "fast": fast,
+        "bn_called": called,
     }
 
 

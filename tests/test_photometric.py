@@ -366,8 +366,9 @@ class TestConsistencyAndAnchors:
         # first kept disparity to their right, 1.
         disp = row([2.5, 3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0]).repeat(1, 1, 4, 1).requires_grad_()
         image = torch.rand(1, 3, 4, 8, generator=torch.Generator().manual_seed(0))
-        loss = SelfSupervisedLoss(photometric=0.0, photometric_right=0.0, smoothness=0.0, fill=1.0,
-                                  alpha=0.0, occlusion="none")
+        loss = SelfSupervisedLoss(
+            photometric=0.0, photometric_right=0.0, smoothness=0.0, fill=1.0, alpha=0.0, occlusion="none"
+        )
         total, parts = loss(image, image, disp)
         # Smooth-L1 of 1.5 (-> 1.0) and twice 2 (-> 1.5), averaged over the dropped pixels.
         assert parts["fill"] == pytest.approx((1.0 + 1.5 + 1.5) / 3)
@@ -395,8 +396,11 @@ class TestSelfSupervisedLoss:
         loss = SelfSupervisedLoss(photometric_right=0.5, smoothness=0.1, consistency=0.2, anchors=0.3, auto_mask=True)
         total, parts = loss(left, right, disp, disp_right, anchor)
         expected = (
-            parts["photometric"] + 0.5 * parts["photometric_right"] + 0.1 * parts["smoothness"]
-            + 0.2 * parts["consistency"] + 0.3 * parts["anchors"]
+            parts["photometric"]
+            + 0.5 * parts["photometric_right"]
+            + 0.1 * parts["smoothness"]
+            + 0.2 * parts["consistency"]
+            + 0.3 * parts["anchors"]
         )
         assert float(total) == pytest.approx(expected, rel=1e-6)
         assert parts["total"] == pytest.approx(float(total))

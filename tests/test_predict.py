@@ -63,7 +63,12 @@ class TestPredictFolder:
         assert done[0].files == {"png": out / "a.png", "npy": out / "a.npy", "png16": out / "a_disp16.png"}
         assert done[0].size == (H, W) and done[0].seconds >= 0
         assert sorted(p.name for p in out.iterdir()) == [
-            "a.npy", "a.png", "a_disp16.png", "b.npy", "b.png", "b_disp16.png",
+            "a.npy",
+            "a.png",
+            "a_disp16.png",
+            "b.npy",
+            "b.png",
+            "b_disp16.png",
         ]
         np.testing.assert_array_equal(np.load(out / "b.npy"), expected_disparity())
 

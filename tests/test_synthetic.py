@@ -31,9 +31,7 @@ def pairs(generator) -> list[dict]:
 def _sample_at(image: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """image (H, W[, C]) sampled bilinearly at (row, columns[row, x]) for every pixel."""
     rows = np.repeat(np.arange(columns.shape[0], dtype=np.float32)[:, None], columns.shape[1], 1)
-    return cv2.remap(
-        image, columns.astype(np.float32), rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-    )
+    return cv2.remap(image, columns.astype(np.float32), rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 class TestGeometry:
@@ -175,12 +173,15 @@ class TestDataset:
         with pytest.raises(IndexError, match="index 3 out of range for 3 items"):
             SyntheticStereoDataset(length=3, height=32, width=64, max_disp=16)[3]
 
-    @pytest.mark.parametrize("overrides,match", [
-        ({"max_disp": 0}, "max_disp must be in"),
-        ({"width": 8}, "height and width must be >= 16"),
-        ({"num_shapes": (5, 2)}, "num_shapes must be"),
-        ({"max_slope": 0.7}, "max_slope"),
-    ])
+    @pytest.mark.parametrize(
+        "overrides,match",
+        [
+            ({"max_disp": 0}, "max_disp must be in"),
+            ({"width": 8}, "height and width must be >= 16"),
+            ({"num_shapes": (5, 2)}, "num_shapes must be"),
+            ({"max_slope": 0.7}, "max_slope"),
+        ],
+    )
     def test_config_rejects_bad_values(self, overrides, match):
         with pytest.raises(ValueError, match=match):
             SyntheticConfig(**overrides)
@@ -341,8 +342,12 @@ class TestV2Elements:
         generator = _v2(layout="flying", objects=(kind,), num_objects=(15, 15), photometric=False)
         for seed in (3, 4):
             scene, _ = _scene_and_render(generator.config, seed)
-            assert sum(type(s).__name__.lower() in (kind, "heightfield" if kind == "bumps" else kind)
-                       for s in scene.shapes) >= 10
+            assert (
+                sum(
+                    type(s).__name__.lower() in (kind, "heightfield" if kind == "bumps" else kind) for s in scene.shapes
+                )
+                >= 10
+            )
             pair = generator.generate(seed)
             error = _warp_error(pair)
             # Measured per kind on these seeds: mean 1.3e-3..0.013, 99th percentile <= 0.064
@@ -392,8 +397,11 @@ class TestV2Elements:
         found = 0
         for seed in range(12):
             scene, out = _scene_and_render(config, seed)
-            thin = [k + 1 for k, s in enumerate(scene.shapes)
-                    if isinstance(s, scenes.Cylinder) and s.radius < 2 * s.origin[2] / scene.camera.focal]
+            thin = [
+                k + 1
+                for k, s in enumerate(scene.shapes)
+                if isinstance(s, scenes.Cylinder) and s.radius < 2 * s.origin[2] / scene.camera.focal
+            ]
             visible = np.isin(out["layer"], thin) & out["nocc"]
             found += visible.sum() > 20
         assert found >= 3
@@ -436,8 +444,17 @@ class TestV2Elements:
         assert checked > 1000 and shadowed > 0.995 * checked
 
     def test_highlights_and_reflections_differ_between_views_only_in_the_final_images(self):
-        neutral = dict(gain=(1.0, 1.0), bias=0.0, gamma=(1.0, 1.0), blur_prob=0.0, noise_sigma=(0.0, 0.0),
-                       vignetting=(0.0, 0.0), white_balance=0.0, jpeg_prob=0.0, grey_prob=0.0)
+        neutral = dict(
+            gain=(1.0, 1.0),
+            bias=0.0,
+            gamma=(1.0, 1.0),
+            blur_prob=0.0,
+            noise_sigma=(0.0, 0.0),
+            vignetting=(0.0, 0.0),
+            white_balance=0.0,
+            jpeg_prob=0.0,
+            grey_prob=0.0,
+        )
         diffuse = _v2(layout="outdoor", materials="diffuse", **neutral)
         full = _v2(layout="outdoor", materials="all", **neutral)
         water_seeds = []
@@ -471,7 +488,9 @@ class TestV2Elements:
         # Unshaded: a plane with a flat texture shows the texture's colour exactly.
         camera = scenes.Camera(16, 16, 20.0, 7.5, 7.5, 0.1)
         flat = scenes.Material(scenes.Texture(np.full((32, 32, 3), 0.25, np.float32)), 1.0)
-        plain = scenes.render(scenes.Scene(camera=camera, shapes=[scenes.Plane([0, 0, 3.0], np.eye(3), flat)], shading="none"))
+        plain = scenes.render(
+            scenes.Scene(camera=camera, shapes=[scenes.Plane([0, 0, 3.0], np.eye(3), flat)], shading="none")
+        )
         np.testing.assert_allclose(plain["left_clean"], 0.25, atol=1e-6)
 
     def test_greyscale_scenes_have_equal_channels(self):
@@ -516,7 +535,6 @@ class TestV2Elements:
             times.append(time.process_time() - start)
         assert np.median(times) < 0.2, times
 
-
     def test_runs_without_natural_textures(self):
         pair = SyntheticStereo(SyntheticConfig(scene="v2", height=64, width=96, max_disp=32), textures=()).generate(5)
         assert pair["left"].std() > 0.01
@@ -557,28 +575,31 @@ class TestV2Config:
         ds = SyntheticStereoDataset(length=1, height=64, width=128, max_disp=32, scene="v2", objects=value)
         assert ds[0]["left"].shape == (3, 64, 128)
 
-    @pytest.mark.parametrize("overrides,match", [
-        ({"scene": "v3"}, "scene must be"),
-        ({"layout": "moon"}, "layout must be"),
-        ({"layout_weights": (1.0, 1.0)}, "layout_weights must be"),
-        ({"layout_weights": (0.0, 0.0, 0.0)}, "layout_weights must be"),
-        ({"objects": ("teapot",)}, "objects must be"),
-        ({"objects": ()}, "objects must be"),
-        ({"materials": "glossy"}, "materials must be"),
-        ({"disp_top": (0.0, 1.0)}, "disp_top must be"),
-        ({"disp_top": (0.5, 1.5)}, "disp_top must be"),
-        ({"ground_disp": (0.8, 0.2)}, "ground_disp must be"),
-        ({"disp_power": 0.0}, "disp_power must be"),
-        ({"fov": (5.0, 60.0)}, "fov must be"),
-        ({"fov": (40.0, 170.0)}, "fov must be"),
-        ({"texture_density": (0.0, 1.0)}, "texture_density must be"),
-        ({"grey_prob": 1.5}, "grey_prob must be"),
-        ({"jpeg_prob": -0.1}, "jpeg_prob must be"),
-        ({"vignetting": (0.2, 1.0)}, "vignetting must be"),
-        ({"white_balance": -0.1}, "white_balance must be"),
-        ({"jpeg_quality": (50, 101)}, "jpeg_quality must be"),
-        ({"num_objects": (5, 2)}, "num_objects must be"),
-    ])
+    @pytest.mark.parametrize(
+        "overrides,match",
+        [
+            ({"scene": "v3"}, "scene must be"),
+            ({"layout": "moon"}, "layout must be"),
+            ({"layout_weights": (1.0, 1.0)}, "layout_weights must be"),
+            ({"layout_weights": (0.0, 0.0, 0.0)}, "layout_weights must be"),
+            ({"objects": ("teapot",)}, "objects must be"),
+            ({"objects": ()}, "objects must be"),
+            ({"materials": "glossy"}, "materials must be"),
+            ({"disp_top": (0.0, 1.0)}, "disp_top must be"),
+            ({"disp_top": (0.5, 1.5)}, "disp_top must be"),
+            ({"ground_disp": (0.8, 0.2)}, "ground_disp must be"),
+            ({"disp_power": 0.0}, "disp_power must be"),
+            ({"fov": (5.0, 60.0)}, "fov must be"),
+            ({"fov": (40.0, 170.0)}, "fov must be"),
+            ({"texture_density": (0.0, 1.0)}, "texture_density must be"),
+            ({"grey_prob": 1.5}, "grey_prob must be"),
+            ({"jpeg_prob": -0.1}, "jpeg_prob must be"),
+            ({"vignetting": (0.2, 1.0)}, "vignetting must be"),
+            ({"white_balance": -0.1}, "white_balance must be"),
+            ({"jpeg_quality": (50, 101)}, "jpeg_quality must be"),
+            ({"num_objects": (5, 2)}, "num_objects must be"),
+        ],
+    )
     def test_config_rejects_bad_values(self, overrides, match):
         with pytest.raises(ValueError, match=match):
             SyntheticConfig(**overrides)

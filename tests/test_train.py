@@ -23,13 +23,13 @@ import pytest
 import torch
 
 from ltnet.data.formats import write_pfm
-from ltnet.model import LTNet
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
+from ltnet.model import LTNet
 from ltnet.train import commands
+from ltnet.train.checkpoints import TRAIN_CHECKPOINT_FORMAT, find_resume_checkpoint
 from ltnet.train.config import SCHEDULES, make_config, make_distill_config
 from ltnet.train.distill import TeacherLabelDataset, label_path
 from ltnet.train.evaluate import build_eval_dataset, evaluate_model
-from ltnet.train.checkpoints import TRAIN_CHECKPOINT_FORMAT, find_resume_checkpoint
 from ltnet.train.schedules import make_lr_lambda
 from ltnet.train.trainer import _StopRequest, build_model
 
@@ -44,8 +44,11 @@ def run_cli(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="ltnet")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for add in (
-        commands.add_train_parser, commands.add_evaluate_parser, commands.add_distill_parser,
-        commands.add_teacher_labels_parser, commands.add_cross_validate_parser,
+        commands.add_train_parser,
+        commands.add_evaluate_parser,
+        commands.add_distill_parser,
+        commands.add_teacher_labels_parser,
+        commands.add_cross_validate_parser,
     ):
         add(subparsers)
     args = parser.parse_args([str(a) for a in argv])
@@ -86,9 +89,25 @@ def tiny(data: Path) -> list[str]:
     """The interface's options on the tiny set; crop = the full frame and no photometric
     augmentation, so the set is fixed."""
     return [
-        "--dataset", "list", "--list", data / "train.txt", "--data-root", data, "--batch-size", "1",
-        "--crop", HEIGHT, WIDTH, "--max-disp", MAX_DISP, "--threads", "1", "--no-progress",
-        "--no-jitter", "--occlusion-prob", "0",
+        "--dataset",
+        "list",
+        "--list",
+        data / "train.txt",
+        "--data-root",
+        data,
+        "--batch-size",
+        "1",
+        "--crop",
+        HEIGHT,
+        WIDTH,
+        "--max-disp",
+        MAX_DISP,
+        "--threads",
+        "1",
+        "--no-progress",
+        "--no-jitter",
+        "--occlusion-prob",
+        "0",
     ]
 
 
@@ -113,17 +132,39 @@ def log_rows(path: Path) -> list[dict[str, str]]:
 def trained(data, tmp_path_factory) -> Path:
     """``ltnet train`` for 4 steps: last.pt at 2 and 4, snapshots at 1..4 (the newest 3 kept)."""
     out = tmp_path_factory.mktemp("run")
-    code = run_cli([
-        "train", *tiny(data), "--steps", "4", "--out", out, "--log-every", "1", "--checkpoint-every", "2",
-        "--snapshot-every", "1", "--keep-snapshots", "3",
-    ])
+    code = run_cli(
+        [
+            "train",
+            *tiny(data),
+            "--steps",
+            "4",
+            "--out",
+            out,
+            "--log-every",
+            "1",
+            "--checkpoint-every",
+            "2",
+            "--snapshot-every",
+            "1",
+            "--keep-snapshots",
+            "3",
+        ]
+    )
     assert code == 0
     return out
 
 
 class TestTrain:
     def test_leaves_checkpoints_logs_and_loadable_weights(self, trained):
-        for name in ("last.pt", "final.pt", "step_00000002.pt", "step_00000004.pt", "log.csv", "config.json", "summary.json"):
+        for name in (
+            "last.pt",
+            "final.pt",
+            "step_00000002.pt",
+            "step_00000004.pt",
+            "log.csv",
+            "config.json",
+            "summary.json",
+        ):
             assert (trained / name).is_file(), name
         assert sorted(p.name for p in trained.glob("step_*.pt")) == [f"step_0000000{i}.pt" for i in (2, 3, 4)]
         state = torch.load(trained / "last.pt", map_location="cpu", weights_only=True)
@@ -142,8 +183,17 @@ class TestTrain:
         assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
         assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
         # The same set scored with the initial (seeded) and the trained weights.
-        config = make_config(overrides={"dataset": "list", "list_file": str(data / "train.txt"), "data_root": str(data),
-                                        "steps": 4, "batch_size": 1, "crop": (HEIGHT, WIDTH), "max_disp": MAX_DISP})
+        config = make_config(
+            overrides={
+                "dataset": "list",
+                "list_file": str(data / "train.txt"),
+                "data_root": str(data),
+                "steps": 4,
+                "batch_size": 1,
+                "crop": (HEIGHT, WIDTH),
+                "max_disp": MAX_DISP,
+            }
+        )
         dataset = build_eval_dataset("list", str(data), str(data / "train.txt"))
         before = evaluate_model(build_model(config), dataset).mean["epe"]
         from ltnet.model import LTNet
@@ -152,7 +202,9 @@ class TestTrain:
         assert after < 0.8 * before
 
     def test_bf16_training_follows_fp32(self, data, trained, tmp_path):
-        code = run_cli(["train", *tiny(data), "--steps", "4", "--out", tmp_path, "--log-every", "1", "--precision", "bf16"])
+        code = run_cli(
+            ["train", *tiny(data), "--steps", "4", "--out", tmp_path, "--log-every", "1", "--precision", "bf16"]
+        )
         assert code == 0
         fp32, bf16 = log_rows(trained / "log.csv"), log_rows(tmp_path / "log.csv")
         # Same initialisation and batches: the losses differ by bfloat16 rounding only (measured
@@ -185,11 +237,37 @@ class TestTrain:
         imagenet = shared_dir / "weights" / "mobilenet_v2-b0353104.pth"
         if not imagenet.is_file():
             pytest.skip(f"no {imagenet}")
-        code = run_cli([
-            "train", "--dataset", "synthetic", "--steps", "1", "--batch-size", "1", "--crop", HEIGHT, WIDTH,
-            "--max-disp", MAX_DISP, "--threads", "1", "--no-progress", "--out", tmp_path, "--init-imagenet", imagenet,
-            "--val-dataset", "synthetic", "--val-limit", "1", "--dataset-arg", "textures=[]", "--val-dataset-arg", "textures=[]",
-        ])
+        code = run_cli(
+            [
+                "train",
+                "--dataset",
+                "synthetic",
+                "--steps",
+                "1",
+                "--batch-size",
+                "1",
+                "--crop",
+                HEIGHT,
+                WIDTH,
+                "--max-disp",
+                MAX_DISP,
+                "--threads",
+                "1",
+                "--no-progress",
+                "--out",
+                tmp_path,
+                "--init-imagenet",
+                imagenet,
+                "--val-dataset",
+                "synthetic",
+                "--val-limit",
+                "1",
+                "--dataset-arg",
+                "textures=[]",
+                "--val-dataset-arg",
+                "textures=[]",
+            ]
+        )
         assert code == 0
         assert (tmp_path / "best.pt").is_file()
         assert log_rows(tmp_path / "val.csv")[0]["images"] == "1"
@@ -203,10 +281,26 @@ class TestEvaluate:
     @pytest.mark.parametrize("checkpoint", ["final.pt", "last.pt"])
     def test_prints_the_metrics_table(self, data, trained, tmp_path, capsys, checkpoint):
         report = tmp_path / "eval.json"
-        code = run_cli([
-            "evaluate", "--dataset", "list", "--list", data / "train.txt", "--data-root", data,
-            "--weights", trained / checkpoint, "--max-disp", MAX_DISP, "--per-image", "--json", report, "--threads", "1",
-        ])
+        code = run_cli(
+            [
+                "evaluate",
+                "--dataset",
+                "list",
+                "--list",
+                data / "train.txt",
+                "--data-root",
+                data,
+                "--weights",
+                trained / checkpoint,
+                "--max-disp",
+                MAX_DISP,
+                "--per-image",
+                "--json",
+                report,
+                "--threads",
+                "1",
+            ]
+        )
         assert code == 0
         table = capsys.readouterr().out
         for title in ("EPE px", ">1px %", ">2px %", ">3px %", "D1 %", "left0", f"mean ({PAIRS} pairs)"):
@@ -218,7 +312,8 @@ class TestEvaluate:
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not available")
 def test_ddp_two_processes_on_cpu_end_with_identical_weights(data, tmp_path):
     script = tmp_path / "ddp_train.py"
-    script.write_text(textwrap.dedent("""
+    script.write_text(
+        textwrap.dedent("""
         import argparse, os, sys
         import torch
         from ltnet.train import commands
@@ -232,15 +327,29 @@ def test_ddp_two_processes_on_cpu_end_with_identical_weights(data, tmp_path):
         assert summary["world_size"] == 2, summary
         torch.save(trainer.model.state_dict(), os.path.join(trainer.config.out, f"rank{trainer.dist.rank}.pt"))
         trainer.close()
-    """))
+    """)
+    )
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     out = tmp_path / "out"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-        "--master_port", str(port), str(script), *map(str, tiny(data)), "--steps", "2", "--out", str(out),
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_addr",
+        "127.0.0.1",
+        "--master_port",
+        str(port),
+        str(script),
+        *map(str, tiny(data)),
+        "--steps",
+        "2",
+        "--out",
+        str(out),
     ]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -254,10 +363,25 @@ def test_ddp_two_processes_on_cpu_end_with_identical_weights(data, tmp_path):
 class TestDistill:
     def test_sgbm_labels_then_both_stages(self, data, tmp_path):
         labels = tmp_path / "labels"
-        code = run_cli([
-            "teacher-labels", "--dataset", "list", "--list", data / "train.txt", "--data-root", data,
-            "--teacher", "sgbm", "--out", labels, "--max-disp", MAX_DISP, "--water-masks", data / "water",
-        ])
+        code = run_cli(
+            [
+                "teacher-labels",
+                "--dataset",
+                "list",
+                "--list",
+                data / "train.txt",
+                "--data-root",
+                data,
+                "--teacher",
+                "sgbm",
+                "--out",
+                labels,
+                "--max-disp",
+                MAX_DISP,
+                "--water-masks",
+                data / "water",
+            ]
+        )
         assert code == 0
         from ltnet.data.formats import read_pfm
 
@@ -267,9 +391,20 @@ class TestDistill:
         assert np.isfinite(label).mean() > 0.1
 
         out = tmp_path / "distill"
-        code = run_cli([
-            "distill", *tiny(data), "--teacher-labels", labels, "--stage1-steps", "1", "--stage2-steps", "1", "--out", out,
-        ])
+        code = run_cli(
+            [
+                "distill",
+                *tiny(data),
+                "--teacher-labels",
+                labels,
+                "--stage1-steps",
+                "1",
+                "--stage2-steps",
+                "1",
+                "--out",
+                out,
+            ]
+        )
         assert code == 0
         stage2 = json.loads((out / "stage2" / "config.json").read_text())["config"]
         assert stage2["lr"] == pytest.approx(1e-4)
@@ -283,7 +418,9 @@ class TestDistill:
         from ltnet.train.distill import generate_teacher_labels, make_teacher
 
         dataset = build_dataset("list", root=data, list_file=data / "train.txt")
-        counts = generate_teacher_labels(dataset, tmp_path / "ltnet", make_teacher(str(trained / "final.pt"), max_disp=MAX_DISP))
+        counts = generate_teacher_labels(
+            dataset, tmp_path / "ltnet", make_teacher(str(trained / "final.pt"), max_disp=MAX_DISP)
+        )
         assert counts == {"written": PAIRS, "skipped": 0}
         assert generate_teacher_labels(dataset, tmp_path / "ltnet", make_teacher("sgbm"))["skipped"] == PAIRS
         (tmp_path / "my_teacher.py").write_text(
@@ -334,7 +471,9 @@ def test_cross_validation_trains_each_fold_and_averages(data, tmp_path, capsys):
 class TestConfig:
     def test_command_line_wins_over_the_toml_file(self, tmp_path):
         toml = tmp_path / "run.toml"
-        toml.write_text(textwrap.dedent("""
+        toml.write_text(
+            textwrap.dedent(
+                f"""
             dataset = "synthetic"
             steps = 10
             batch-size = 4
@@ -343,11 +482,18 @@ class TestConfig:
             [dataset_args]
             natural_prob = 0.0
             [distill]
-            teacher_labels = "%s"
+            teacher_labels = "{tmp_path}"
             stage2_lr = 2e-4
-        """ % tmp_path))
+        """
+            )
+        )
         config = make_config(toml, {"steps": 3})
-        assert (config.steps, config.batch_size, config.crop, config.dataset_args) == (3, 4, (64, 128), {"natural_prob": 0.0})
+        assert (config.steps, config.batch_size, config.crop, config.dataset_args) == (
+            3,
+            4,
+            (64, 128),
+            {"natural_prob": 0.0},
+        )
         distill = make_distill_config(toml)
         assert distill.stage2_lr == 2e-4 and distill.stage_length(1) == {"steps": None, "epochs": 300}
 
@@ -362,25 +508,48 @@ class TestConfig:
             make_config(toml)
 
     def test_sceneflow_schedule_halves_after_epochs_10_14_18_22_26(self):
-        config = make_config(overrides={"dataset": "synthetic", "schedule": "sceneflow", "crop": (64, 128), "max_disp": 32})
+        config = make_config(
+            overrides={"dataset": "synthetic", "schedule": "sceneflow", "crop": (64, 128), "max_disp": 32}
+        )
         assert config.schedule_value("epochs") == SCHEDULES["sceneflow"]["epochs"] == 32
         factor = make_lr_lambda(config, steps_per_epoch=3, total_steps=96)
         assert [factor(s) for s in (0, 29, 30, 41, 42, 78)] == [1, 1, 0.5, 0.5, 0.25, 0.5**5]
 
     def test_usvinland_schedule_divides_by_ten_after_epoch_300(self):
-        config = make_config(overrides={"dataset": "synthetic", "schedule": "usvinland", "crop": (64, 128), "max_disp": 32})
+        config = make_config(
+            overrides={"dataset": "synthetic", "schedule": "usvinland", "crop": (64, 128), "max_disp": 32}
+        )
         factor = make_lr_lambda(config, steps_per_epoch=2, total_steps=1200)
         assert (factor(599), factor(600)) == (1.0, pytest.approx(0.1))
 
     def test_cosine_schedule_with_warmup_ends_at_min_lr(self):
-        config = make_config(overrides={"dataset": "synthetic", "schedule": "cosine", "steps": 100, "warmup_steps": 10,
-                                        "min_lr": 1e-4, "crop": (64, 128), "max_disp": 32})
+        config = make_config(
+            overrides={
+                "dataset": "synthetic",
+                "schedule": "cosine",
+                "steps": 100,
+                "warmup_steps": 10,
+                "min_lr": 1e-4,
+                "crop": (64, 128),
+                "max_disp": 32,
+            }
+        )
         factor = make_lr_lambda(config, steps_per_epoch=1, total_steps=100)
         assert factor(0) == pytest.approx(0.1 * 1.0) and factor(100) == pytest.approx(0.1)
 
     def test_cosine_warm_restarts_return_to_the_full_lr_every_cycle(self):
-        config = make_config(overrides={"dataset": "synthetic", "schedule": "cosine", "steps": 100, "cycle_steps": 40,
-                                        "min_lr": 1e-4, "lr": 1e-3, "crop": (64, 128), "max_disp": 32})
+        config = make_config(
+            overrides={
+                "dataset": "synthetic",
+                "schedule": "cosine",
+                "steps": 100,
+                "cycle_steps": 40,
+                "min_lr": 1e-4,
+                "lr": 1e-3,
+                "crop": (64, 128),
+                "max_disp": 32,
+            }
+        )
         factor = make_lr_lambda(config, steps_per_epoch=1, total_steps=100)
         # floor 0.1; half-way through a cycle the cosine is at (1 + 0.1) / 2.
         assert [factor(s) for s in (0, 20, 40, 60, 80)] == pytest.approx([1.0, 0.55, 1.0, 0.55, 1.0])
@@ -409,10 +578,20 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(data, tmp_path):
     from ltnet.train.data import build_train_dataset
     from ltnet.train.trainer import Trainer
 
-    config = make_config(overrides={
-        "dataset": "list", "list_file": str(data / "train.txt"), "data_root": str(data), "steps": 2, "batch_size": 1,
-        "crop": (HEIGHT, WIDTH), "max_disp": MAX_DISP, "out": str(tmp_path), "progress": False, "jitter": False,
-    })
+    config = make_config(
+        overrides={
+            "dataset": "list",
+            "list_file": str(data / "train.txt"),
+            "data_root": str(data),
+            "steps": 2,
+            "batch_size": 1,
+            "crop": (HEIGHT, WIDTH),
+            "max_disp": MAX_DISP,
+            "out": str(tmp_path),
+            "progress": False,
+            "jitter": False,
+        }
+    )
     summary = Trainer(config, train_dataset=_SignalOnRead(build_train_dataset(config), at=1)).fit()
     assert not summary["completed"] and summary["step"] == 1
     assert torch.load(tmp_path / "last.pt", weights_only=True)["step"] == 1
@@ -428,7 +607,6 @@ def test_a_signal_asks_the_loop_to_stop_and_a_second_one_interrupts():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) is not stop._handle
-
 
 
 class TestWeightAverage:
@@ -450,8 +628,19 @@ class TestWeightAverage:
             WeightAverage(model, decay=1.0)
 
     def test_run_validates_ships_and_resumes_the_average(self, data, tmp_path):
-        options = [*tiny(data), "--steps", "4", "--log-every", "1", "--ema-decay", "0.5", "--snapshot-every", "2",
-                   "--checkpoint-every", "2"]
+        options = [
+            *tiny(data),
+            "--steps",
+            "4",
+            "--log-every",
+            "1",
+            "--ema-decay",
+            "0.5",
+            "--snapshot-every",
+            "2",
+            "--checkpoint-every",
+            "2",
+        ]
         assert run_cli(["train", *options, "--out", tmp_path / "a"]) == 0
         run = tmp_path / "a"
         last = torch.load(run / "last.pt", map_location="cpu", weights_only=True)
@@ -484,8 +673,23 @@ class TestFastPath:
         runs = {}
         for name, extra in (("fast", []), ("plain", ["--no-channels-last"])):
             out = tmp_path / name
-            code = run_cli(["train", *tiny(data), "--steps", "3", "--out", out, "--log-every", "1", "--lr", "1e-5",
-                            "--init-weights", str(_default_weights()), *extra])
+            code = run_cli(
+                [
+                    "train",
+                    *tiny(data),
+                    "--steps",
+                    "3",
+                    "--out",
+                    out,
+                    "--log-every",
+                    "1",
+                    "--lr",
+                    "1e-5",
+                    "--init-weights",
+                    str(_default_weights()),
+                    *extra,
+                ]
+            )
             assert code == 0
             runs[name] = (log_rows(out / "log.csv"), weights(out / "final.pt"))
         (fast_log, fast_weights), (plain_log, plain_weights) = runs["fast"], runs["plain"]

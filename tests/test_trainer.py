@@ -91,10 +91,21 @@ class ScriptedScorer(Scorer):
 
 
 def config(tmp_path, **changes):
-    return make_config(overrides={
-        "dataset": "synthetic", "steps": STEPS, "batch_size": BATCH, "crop": (64, 128), "max_disp": 32, "lr": LR,
-        "log_every": 1, "snapshot_every": 0, "out": str(tmp_path), "progress": False, **changes,
-    })
+    return make_config(
+        overrides={
+            "dataset": "synthetic",
+            "steps": STEPS,
+            "batch_size": BATCH,
+            "crop": (64, 128),
+            "max_disp": 32,
+            "lr": LR,
+            "log_every": 1,
+            "snapshot_every": 0,
+            "out": str(tmp_path),
+            "progress": False,
+            **changes,
+        }
+    )
 
 
 def replay(initial: nn.Module, calls: list[tuple[dict, bool]]) -> nn.Module:
@@ -143,8 +154,14 @@ class TestObjective:
         model, objective = TinyNet(), Regression(train_mode=False)
         initial = copy.deepcopy(model)
         scorer = ScriptedScorer([1.0] * (STEPS + 1))
-        Trainer(config(tmp_path, val_every=1), model=model, train_dataset=Pairs(), val_dataset=Pairs(),
-                objective=objective, scorer=scorer).fit()
+        Trainer(
+            config(tmp_path, val_every=1),
+            model=model,
+            train_dataset=Pairs(),
+            val_dataset=Pairs(),
+            objective=objective,
+            scorer=scorer,
+        ).fit()
         # The scorer left the model in train mode after each validation; the trainer put it back.
         assert [training for _, training in objective.calls] == [False] * STEPS
         assert torch.equal(model.bn.running_mean, initial.bn.running_mean)
@@ -169,8 +186,14 @@ class TestScorer:
         scorer = ScriptedScorer([3.0, 1.0, 2.0, math.nan])
         val_data = Pairs()
         model = TinyNet()
-        summary = Trainer(config(tmp_path, val_every=1), model=model, train_dataset=Pairs(), val_dataset=val_data,
-                          objective=Regression(), scorer=scorer).fit()
+        summary = Trainer(
+            config(tmp_path, val_every=1),
+            model=model,
+            train_dataset=Pairs(),
+            val_dataset=val_data,
+            objective=Regression(),
+            scorer=scorer,
+        ).fit()
         assert summary["best"] == {"heldout": 1.0, "step": 2}
         assert summary["best_weights"] == str(tmp_path / "best.pt")
         best = torch.load(tmp_path / "best.pt", weights_only=True)["state_dict"]
@@ -187,8 +210,14 @@ class TestScorer:
         # one (steps 3, 4, 5): the run stops at step 5 (no second validation of the same weights)
         # and keeps the step-2 weights as best.pt.
         scorer = ScriptedScorer([3.0, 1.0, 2.0, 1.5, 1.0, 0.5])
-        summary = Trainer(config(tmp_path, val_every=1, steps=16, patience=3), model=TinyNet(), train_dataset=Pairs(),
-                          val_dataset=Pairs(), objective=Regression(), scorer=scorer).fit()
+        summary = Trainer(
+            config(tmp_path, val_every=1, steps=16, patience=3),
+            model=TinyNet(),
+            train_dataset=Pairs(),
+            val_dataset=Pairs(),
+            objective=Regression(),
+            scorer=scorer,
+        ).fit()
         assert summary["stopped_early"] and summary["completed"] and summary["step"] == 5
         assert summary["best"] == {"heldout": 1.0, "step": 2} and len(scorer.calls) == 5
         assert [r["step"] for r in rows(tmp_path / "val.csv")] == ["1", "2", "3", "4", "5"]

@@ -55,7 +55,7 @@ class TestRandomCrop:
         sample = _sample()
         out = RandomCrop((16, 24), _generator(3))(sample)
         top, left = divmod(int(round(out["disp"][0, 0, 0].item() * 1000)), 1000)
-        region = np.s_[:, top:top + 16, left:left + 24]
+        region = np.s_[:, top : top + 16, left : left + 24]
         for key in ("left", "right", "disp", "valid", "water"):
             assert out[key].shape[-2:] == (16, 24)
             torch.testing.assert_close(out[key], sample[key][region], msg=key)
@@ -133,7 +133,7 @@ class TestRandomOcclusion:
         rows, cols = changed.any(1).nonzero()[:, 0], changed.any(0).nonzero()[:, 0]
         height, width = rows.max() - rows.min() + 1, cols.max() - cols.min() + 1
         assert 30 <= height <= 40 and 20 <= width <= 30
-        patch = out["right"][:, rows.min():rows.max() + 1, cols.min():cols.max() + 1]
+        patch = out["right"][:, rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
         torch.testing.assert_close(patch, sample["right"].mean((1, 2), keepdim=True).expand_as(patch))
         assert out["left"] is sample["left"] and out["disp"] is sample["disp"]
 
@@ -168,7 +168,7 @@ class TestRightViewGroundTruth:
         assert out["valid_right"].dtype == torch.bool
         # Invalid left pixels do not land: column x of the right view gets x + round(d) only
         # from valid columns.
-        assert not out["valid_right"][0, 0, 32 - 7:].any()
+        assert not out["valid_right"][0, 0, 32 - 7 :].any()
 
     def test_keeps_a_right_disparity_the_sample_already_has(self):
         sample = _sample()
@@ -185,8 +185,9 @@ class TestRightViewGroundTruth:
         # The published right-view occlusion mask: 255 where the left view cannot see the pixel.
         mask = read_mask_png(folder / "occlusion" / "right" / f"{frame}.png")
         occluded = torch.from_numpy(mask > 0)[None]
-        out = RightViewGroundTruth()({"left": torch.zeros(3, *left.shape[-2:]), "disp": left,
-                                      "valid": torch.ones_like(left, dtype=torch.bool)})
+        out = RightViewGroundTruth()(
+            {"left": torch.zeros(3, *left.shape[-2:]), "disp": left, "valid": torch.ones_like(left, dtype=torch.bool)}
+        )
         landed = out["valid_right"]
         assert landed[~occluded].float().mean() > 0.97
         assert landed[occluded].float().mean() < 0.2
@@ -198,9 +199,16 @@ class TestPipelines:
     def test_train_transform_gives_the_training_keys_and_shapes(self):
         out = train_transform(crop_size=(32, 48), generator=_generator())(_sample())
         shapes = {
-            "left": (3, 32, 48), "right": (3, 32, 48), "disp": (1, 32, 48), "valid": (1, 32, 48),
-            "disp_right": (1, 32, 48), "valid_right": (1, 32, 48), "water": (1, 32, 48),
-            "disp_low": (1, 8, 12), "valid_low": (1, 8, 12), "disp_right_low": (1, 8, 12),
+            "left": (3, 32, 48),
+            "right": (3, 32, 48),
+            "disp": (1, 32, 48),
+            "valid": (1, 32, 48),
+            "disp_right": (1, 32, 48),
+            "valid_right": (1, 32, 48),
+            "water": (1, 32, 48),
+            "disp_low": (1, 8, 12),
+            "valid_low": (1, 8, 12),
+            "disp_right_low": (1, 8, 12),
             "valid_right_low": (1, 8, 12),
         }
         for key, shape in shapes.items():

@@ -118,17 +118,13 @@ def make_sample(
     if left.ndim != 3 or left.shape[2] != 3:
         raise DataFormatError(f"{source}: left image must be (H, W, 3), got {left.shape}")
     if right.shape != left.shape:
-        raise DataFormatError(
-            f"{source}: right image is {right.shape[:2]}, left image is {left.shape[:2]}"
-        )
+        raise DataFormatError(f"{source}: right image is {right.shape[:2]}, left image is {left.shape[:2]}")
     size = left.shape[:2]
     sample: dict[str, Any] = {"left": _chw(left), "right": _chw(right)}
 
     def check(key: str, array: np.ndarray) -> None:
         if array.shape != size:
-            raise DataFormatError(
-                f"{source}: {key} is {array.shape}, expected the image size {size}"
-            )
+            raise DataFormatError(f"{source}: {key} is {array.shape}, expected the image size {size}")
 
     for key, d, v in (("disp", disp, valid), ("disp_right", disp_right, valid_right)):
         if d is None:
@@ -187,7 +183,14 @@ class StereoDataset(Dataset):
                 raise KeyError(f"{type(self).__name__}: no reader for the extra file kind {key!r}")
             masks[key] = self._fit(self.mask_readers[key](path), left.shape[:2], key, path)
         return make_sample(
-            left, right, pair.name, disp, valid, disp_right, valid_right, masks,
+            left,
+            right,
+            pair.name,
+            disp,
+            valid,
+            disp_right,
+            valid_right,
+            masks,
             source=f"{type(self).__name__}[{index}] ({pair.left})",
         )
 
@@ -283,15 +286,11 @@ class SceneFlow(StereoDataset):
             subsets = {subset} if isinstance(subset, str) else set(subset)
         unknown = subsets - set(_SCENEFLOW_SUBSETS)
         if unknown:
-            raise ValueError(
-                f"SceneFlow: subset must be 'all' or in {_SCENEFLOW_SUBSETS}, got {sorted(unknown)}"
-            )
+            raise ValueError(f"SceneFlow: subset must be 'all' or in {_SCENEFLOW_SUBSETS}, got {sorted(unknown)}")
         if split not in ("train", "test"):
             raise ValueError(f"SceneFlow: split must be 'train' or 'test', got {split!r}")
         if render_pass not in ("finalpass", "cleanpass"):
-            raise ValueError(
-                f"SceneFlow: render_pass must be 'finalpass' or 'cleanpass', got {render_pass!r}"
-            )
+            raise ValueError(f"SceneFlow: render_pass must be 'finalpass' or 'cleanpass', got {render_pass!r}")
         frames = f"frames_{render_pass}"
         candidates = [root] + [root / d for names in _SCENEFLOW_DIRS.values() for d in names]
         bases = [c for c in dict.fromkeys(candidates) if (c / frames).is_dir()]
@@ -320,14 +319,12 @@ class SceneFlow(StereoDataset):
                         right=base / frames / right_rel,
                         name=_name(left, root),
                         disp=disp,
-                        disp_right=(base / "disparity" / right_rel.with_suffix(".pfm"))
-                        if right_disparity else None,
+                        disp_right=(base / "disparity" / right_rel.with_suffix(".pfm")) if right_disparity else None,
                     )
                 )
         if not pairs:
             raise FileNotFoundError(
-                f"SceneFlow: no {split} frames of {sorted(subsets)} under "
-                f"{[str(b / frames) for b in bases]}"
+                f"SceneFlow: no {split} frames of {sorted(subsets)} under {[str(b / frames) for b in bases]}"
             )
         super().__init__(pairs, _read_sceneflow_disparity, transform)
 
@@ -413,12 +410,9 @@ class USVInland(StereoDataset):
         if fold is not None and not 1 <= fold <= USVINLAND_FOLDS:
             raise ValueError(f"USVInland: fold must be None or 1..{USVINLAND_FOLDS}, got {fold}")
         if split == "all":
-            lefts = sorted(
-                p for p in (images / _USV_DIRS[0]).iterdir() if p.suffix.lower() in (".jpg", ".png")
-            )
+            lefts = sorted(p for p in (images / _USV_DIRS[0]).iterdir() if p.suffix.lower() in (".jpg", ".png"))
             lines = [
-                (f"{_USV_DIRS[0]}/{p.name}", f"{_USV_DIRS[1]}/{p.name}", f"{_USV_DIRS[2]}/{p.stem}.png")
-                for p in lefts
+                (f"{_USV_DIRS[0]}/{p.name}", f"{_USV_DIRS[1]}/{p.name}", f"{_USV_DIRS[2]}/{p.stem}.png") for p in lefts
             ]
         else:
             split_file = Path(split_dir or images) / (
@@ -476,8 +470,7 @@ def write_usvinland_split_files(
     """
     every = USVInland(root, split="all", water=False)
     lines = {
-        p.name: f"{_USV_DIRS[0]}/{p.left.name} {_USV_DIRS[1]}/{p.right.name} "
-        f"{_USV_DIRS[2]}/{p.left.stem}.png"
+        p.name: f"{_USV_DIRS[0]}/{p.left.name} {_USV_DIRS[1]}/{p.right.name} {_USV_DIRS[2]}/{p.left.stem}.png"
         for p in every.pairs
     }
     names = sorted(lines)
@@ -545,7 +538,8 @@ class Spring(StereoDataset):
                         name=_name(left, root),
                         disp=scene / "disp1_left" / f"disp1_left_{frame}.dsp5" if has_gt else None,
                         disp_right=scene / "disp1_right" / f"disp1_right_{frame}.dsp5"
-                        if has_gt and right_disparity else None,
+                        if has_gt and right_disparity
+                        else None,
                     )
                 )
         if not pairs:
@@ -615,9 +609,7 @@ class KITTI(StereoDataset):
             )
             for left in lefts
         ]
-        super().__init__(
-            pairs, read_kitti_disparity, transform, {"nocc": lambda p: read_kitti_disparity(p)[1]}
-        )
+        super().__init__(pairs, read_kitti_disparity, transform, {"nocc": lambda p: read_kitti_disparity(p)[1]})
 
 
 # ----------------------------------------------------------------------------- Middlebury, ETH3D

@@ -96,9 +96,7 @@ def read_image(path: PathLike) -> np.ndarray:
     image = _imread("read_image", path, cv2.IMREAD_UNCHANGED)
     scale = _UINT16_MAX if image.dtype == np.uint16 else _UINT8_MAX
     if image.dtype not in (np.uint8, np.uint16):
-        raise DataFormatError(
-            f"read_image: {path}: expected an 8- or 16-bit image, got dtype {image.dtype}"
-        )
+        raise DataFormatError(f"read_image: {path}: expected an 8- or 16-bit image, got dtype {image.dtype}")
     if image.ndim == 2:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
     elif image.shape[2] == 4:
@@ -106,9 +104,7 @@ def read_image(path: PathLike) -> np.ndarray:
     elif image.shape[2] == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
     else:
-        raise DataFormatError(
-            f"read_image: {path}: expected 1, 3 or 4 channels, got {image.shape[2]}"
-        )
+        raise DataFormatError(f"read_image: {path}: expected 1, 3 or 4 channels, got {image.shape[2]}")
     return image.astype(np.float32) / np.float32(scale)
 
 
@@ -149,9 +145,7 @@ def _pfm_header(fn: str, path: Path, raw: bytes) -> tuple[int, int, int, float, 
     try:
         scale = float(match.group(4))
     except ValueError:
-        raise DataFormatError(
-            f"{fn}: {path}: PFM scale {match.group(4)!r} is not a number"
-        ) from None
+        raise DataFormatError(f"{fn}: {path}: PFM scale {match.group(4)!r} is not a number") from None
     if width == 0 or height == 0 or scale == 0:
         raise DataFormatError(
             f"{fn}: {path}: PFM header gives size {width}x{height} and scale {scale}; "
@@ -211,9 +205,7 @@ def write_pfm(path: PathLike, array: Any, scale: float = 1.0) -> None:
     elif data.ndim == 3 and data.shape[2] == 1:
         data = data[..., 0]
     if not (data.ndim == 2 or (data.ndim == 3 and data.shape[2] == 3)) or data.size == 0:
-        raise ValueError(
-            f"write_pfm: array must be (H, W), (1, H, W) or (H, W, 3), got {tuple(data.shape)}"
-        )
+        raise ValueError(f"write_pfm: array must be (H, W), (1, H, W) or (H, W, 3), got {tuple(data.shape)}")
     if not np.issubdtype(data.dtype, np.number) or np.iscomplexobj(data):
         raise ValueError(f"write_pfm: array must hold real numbers, got dtype {data.dtype}")
     if not scale > 0:
@@ -284,9 +276,7 @@ def read_usvinland_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     if raw.ndim == 3:
         raw = raw[..., 0]  # saved as grey RGB by some tools: the channels are equal
     if raw.dtype != np.uint8:
-        raise DataFormatError(
-            f"read_usvinland_disparity: {path}: expected an 8-bit PNG, got {raw.dtype}"
-        )
+        raise DataFormatError(f"read_usvinland_disparity: {path}: expected an 8-bit PNG, got {raw.dtype}")
     disp = raw.astype(np.float32) * np.float32(USVINLAND_DISP_MAX / _UINT8_MAX)
     return disp, raw > 0
 
@@ -333,16 +323,13 @@ def read_spring_disparity(path: PathLike, subsample: bool = True) -> tuple[np.nd
         with h5py.File(path, "r") as file:
             if "disparity" not in file:
                 raise DataFormatError(
-                    f"read_spring_disparity: {path} has no dataset 'disparity' "
-                    f"(keys: {sorted(file.keys())})"
+                    f"read_spring_disparity: {path} has no dataset 'disparity' (keys: {sorted(file.keys())})"
                 )
             disp = np.asarray(file["disparity"][()], dtype=np.float32)
     except OSError as error:  # h5py raises OSError for files that are not HDF5
         raise DataFormatError(f"read_spring_disparity: cannot read {path} as HDF5: {error}") from None
     if disp.ndim != 2:
-        raise DataFormatError(
-            f"read_spring_disparity: {path}: expected a 2-D 'disparity', got shape {disp.shape}"
-        )
+        raise DataFormatError(f"read_spring_disparity: {path}: expected a 2-D 'disparity', got shape {disp.shape}")
     if subsample:
         disp = disp[::2, ::2]
     valid = np.isfinite(disp)
@@ -433,8 +420,7 @@ def read_disparity(path: PathLike, png_scale: float | None = None) -> tuple[np.n
             raise DataFormatError(f"read_disparity: {path}: expected (H, W), got {disp.shape}")
     else:
         raise DataFormatError(
-            f"read_disparity: {path}: unknown disparity format {suffix!r} "
-            "(expected .pfm, .png, .dsp5 or .npy)"
+            f"read_disparity: {path}: unknown disparity format {suffix!r} (expected .pfm, .png, .dsp5 or .npy)"
         )
     valid = np.isfinite(disp)
     return np.where(valid, disp, np.float32(0)), valid

@@ -50,12 +50,12 @@ import cv2
 import numpy as np
 
 from .synthetic import (
-    _MAX_DISP_MARGIN,
+    _BACKGROUND_P,
     _GRAIN_AMPLITUDE,
     _GRAIN_PROB,
+    _MAX_DISP_MARGIN,
     _PROCEDURAL,
     _PROCEDURAL_P,
-    _BACKGROUND_P,
     _TEXTURE_SIGMA,
     TEXTURE_SIZE,
     _draw_branch,
@@ -132,8 +132,9 @@ def _lookup(image: np.ndarray, mx: np.ndarray, my: np.ndarray, border: int) -> n
     if pad:
         fx = np.concatenate([fx, np.zeros(pad, np.float32)])
         fy = np.concatenate([fy, np.zeros(pad, np.float32)])
-    out = cv2.remap(image, fx.reshape(rows, cols), fy.reshape(rows, cols), cv2.INTER_LINEAR,
-                    borderMode=border, borderValue=0)
+    out = cv2.remap(
+        image, fx.reshape(rows, cols), fy.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=border, borderValue=0
+    )
     out = out.reshape(rows * cols, -1)[:n]
     return out.reshape(shape + ((channels,) if channels else ()))
 
@@ -162,13 +163,14 @@ class Texture:
         self.top = len(levels) - 1
         # Atlas: level 0 on the left, the coarser levels stacked in a column to its right.
         column = sum(lv.shape[0] + 2 for lv in levels[1:])
-        atlas = np.zeros((max(h + 2, column), w + 2 + (levels[1].shape[1] + 2 if self.top else 0))
-                         + image.shape[2:], np.float32)
+        atlas = np.zeros(
+            (max(h + 2, column), w + 2 + (levels[1].shape[1] + 2 if self.top else 0)) + image.shape[2:], np.float32
+        )
         ox, oy, y = [], [], 0
         for i, lv in enumerate(levels):
             x0, y0 = (0, 0) if i == 0 else (w + 2, y)
             lh, lw = lv.shape[:2]
-            atlas[y0:y0 + lh + 2, x0:x0 + lw + 2] = cv2.copyMakeBorder(lv, 1, 1, 1, 1, cv2.BORDER_REFLECT)
+            atlas[y0 : y0 + lh + 2, x0 : x0 + lw + 2] = cv2.copyMakeBorder(lv, 1, 1, 1, 1, cv2.BORDER_REFLECT)
             ox.append(x0 + 1)
             oy.append(y0 + 1)
             if i:
@@ -199,7 +201,9 @@ class Texture:
             u = eu - np.abs(u - pu * np.floor(u / pu) - eu)
             v = ev - np.abs(v - pv * np.floor(v / pv) - ev)
         if not u.size or self.top == 0 or float(lod.max()) <= 0:  # magnified: level 0 only
-            return _lookup(self.atlas, u + self._ox[0], v + self._oy[0], cv2.BORDER_REPLICATE).reshape(-1, self.channels)
+            return _lookup(self.atlas, u + self._ox[0], v + self._oy[0], cv2.BORDER_REPLICATE).reshape(
+                -1, self.channels
+            )
         lod = np.clip(lod, 0.0, self.top).astype(np.float32, copy=False)
         base = lod.astype(np.int32)
         frac = lod - base
@@ -215,7 +219,7 @@ class Texture:
         return colour
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _bank(kind: int, index: int) -> Texture:
     """Procedural texture ``index`` of maker ``kind``, the same in every process."""
     rng = np.random.default_rng((_BANK_SEED, kind, index))
@@ -259,11 +263,20 @@ class Material:
         macro: optional (texture, density, amount): low-frequency brightness variation.
     """
 
-    def __init__(self, texture: Texture, density: float, angle: float = 0.0,
-                 offset: tuple[float, float] = (0.0, 0.0), tint: Any = (1.0, 1.0, 1.0),
-                 contrast: float = 1.0, perm: Any = (0, 1, 2), grain: float = 0.0,
-                 specular: float = 0.0, shininess: float = 32.0,
-                 macro: tuple[Texture, float, float] | None = None) -> None:
+    def __init__(
+        self,
+        texture: Texture,
+        density: float,
+        angle: float = 0.0,
+        offset: tuple[float, float] = (0.0, 0.0),
+        tint: Any = (1.0, 1.0, 1.0),
+        contrast: float = 1.0,
+        perm: Any = (0, 1, 2),
+        grain: float = 0.0,
+        specular: float = 0.0,
+        shininess: float = 32.0,
+        macro: tuple[Texture, float, float] | None = None,
+    ) -> None:
         self.texture = texture
         self.density = float(density)
         self.cos, self.sin = float(np.cos(angle)), float(np.sin(angle))
@@ -295,8 +308,12 @@ class Material:
     def fit(self, extent: float, rng: np.random.Generator) -> None:
         """Place the texture so that surface coordinates within +-extent stay inside it (then
         sampling need not fold them); no change if they would not fit."""
-        side = min(self.texture.atlas.shape[0], self.texture.period[0] / 2, self.texture.period[1] / 2,
-                   TEXTURE_SIZE if self.grain > 0 else np.inf)
+        side = min(
+            self.texture.atlas.shape[0],
+            self.texture.period[0] / 2,
+            self.texture.period[1] / 2,
+            TEXTURE_SIZE if self.grain > 0 else np.inf,
+        )
         reach = 1.5 * self.density * extent  # |c u - s v| <= sqrt(2) extent, with a margin
         if 2 * reach + 4 < side:
             self.offset = tuple(float(o) for o in rng.uniform(reach + 2, side - reach - 2, 2))
@@ -315,8 +332,9 @@ class Material:
             rgb += np.float32(self.grain) * _grain().sample(tu, tv, lod, self.fold)
         if self.macro is not None:
             texture, density, amount = self.macro
-            m = texture.sample(density * u, density * v,
-                               np.log2(np.maximum(density * footprint, 1e-6))).mean(1, keepdims=True)
+            m = texture.sample(density * u, density * v, np.log2(np.maximum(density * footprint, 1e-6))).mean(
+                1, keepdims=True
+            )
             rgb *= 1 + np.float32(2 * amount) * (m - np.float32(0.5))
         return rgb
 
@@ -328,8 +346,17 @@ class RoadMaterial(Material):
     """A road along the surface's v axis (|u - centre| < half width), verges beyond it, painted
     lines (solid at the edges, dashed between lanes)."""
 
-    def __init__(self, road: Material, verge: Material, centre: float, half_width: float,
-                 lanes: int, line_width: float, dash: tuple[float, float], paint: Any) -> None:
+    def __init__(
+        self,
+        road: Material,
+        verge: Material,
+        centre: float,
+        half_width: float,
+        lanes: int,
+        line_width: float,
+        dash: tuple[float, float],
+        paint: Any,
+    ) -> None:
         self.road, self.verge = road, verge
         self.specular, self.shininess = road.specular, road.shininess
         self.centre, self.half_width, self.lanes = centre, half_width, lanes
@@ -358,8 +385,9 @@ class RoadMaterial(Material):
 class RiverMaterial(Material):
     """Water where |u - centre(v)| < half width (the river meanders along v), banks beyond."""
 
-    def __init__(self, water: Material, bank: Material, centre: float, half_width: float,
-                 meander: tuple[float, float, float]) -> None:
+    def __init__(
+        self, water: Material, bank: Material, centre: float, half_width: float, meander: tuple[float, float, float]
+    ) -> None:
         self.water_material, self.bank = water, bank
         self.specular, self.shininess = water.specular, water.shininess
         self.centre, self.half_width, self.meander = centre, half_width, meander
@@ -532,8 +560,10 @@ class Plane(Shape):
         # Only the normal's components matter: t = (c - n . O) / (n . D).
         n = self._R[2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.asarray((self.offset - (n[0] * O[0] + n[1] * O[1] + n[2] * O[2]))
-                           / (n[0] * D[0] + n[1] * D[1] + n[2] * D[2]), np.float32)
+            t = np.asarray(
+                (self.offset - (n[0] * O[0] + n[1] * O[1] + n[2] * O[2])) / (n[0] * D[0] + n[1] * D[1] + n[2] * D[2]),
+                np.float32,
+            )
         return _hit(np.isfinite(t), t)
 
     def surface(self, p):
@@ -697,8 +727,18 @@ class HeightField(Shape):
     _STEPS = 12
     _REFINE = 6
 
-    def __init__(self, origin, axes, half_u: float, half_v: float, base: float, amps: Any,
-                 waves: Any, phases: Any, material: Material) -> None:
+    def __init__(
+        self,
+        origin,
+        axes,
+        half_u: float,
+        half_v: float,
+        base: float,
+        amps: Any,
+        waves: Any,
+        phases: Any,
+        material: Material,
+    ) -> None:
         self.half_u, self.half_v, self.base = float(half_u), float(half_v), float(base)
         self.amps = [float(a) for a in amps]
         self.waves = [(float(k[0]), float(k[1])) for k in waves]
@@ -789,9 +829,19 @@ class Sky:
     """The sky at infinite depth (disparity 0): a colour for each ray direction, so both views
     agree: uniform, a gradient from the horizon up, or clouds on a layer far above."""
 
-    def __init__(self, up: np.ndarray, right: np.ndarray, forward: np.ndarray, horizon: Any,
-                 zenith: Any, clouds: float, cloud_rgb: Any, cloud_density: float, focal: float,
-                 cloud_offset: tuple[float, float]) -> None:
+    def __init__(
+        self,
+        up: np.ndarray,
+        right: np.ndarray,
+        forward: np.ndarray,
+        horizon: Any,
+        zenith: Any,
+        clouds: float,
+        cloud_rgb: Any,
+        cloud_density: float,
+        focal: float,
+        cloud_offset: tuple[float, float],
+    ) -> None:
         self.up, self.right, self.forward = up, right, forward
         self.horizon = np.asarray(horizon, np.float32)
         self.zenith = np.asarray(zenith, np.float32)
@@ -809,8 +859,16 @@ class Sky:
             lifted = np.flatnonzero(e > 0.02)
             el = e[lifted]
             # Where the ray meets a cloud layer one unit up, in its right/forward coordinates.
-            px = (self.right[0] * dx[lifted] + self.right[1] * dy[lifted] + self.right[2] * dz[lifted]) / norm[lifted] / el
-            py = (self.forward[0] * dx[lifted] + self.forward[1] * dy[lifted] + self.forward[2] * dz[lifted]) / norm[lifted] / el
+            px = (
+                (self.right[0] * dx[lifted] + self.right[1] * dy[lifted] + self.right[2] * dz[lifted])
+                / norm[lifted]
+                / el
+            )
+            py = (
+                (self.forward[0] * dx[lifted] + self.forward[1] * dy[lifted] + self.forward[2] * dz[lifted])
+                / norm[lifted]
+                / el
+            )
             d = self.cloud_density
             lod = np.log2(np.maximum(d / (self.focal * el**2), 1e-6) / _LOD_TEXELS)
             n = _cloud_noise().sample(d * px + self.cloud_offset[0], d * py + self.cloud_offset[1], lod)[:, 0]
@@ -864,13 +922,18 @@ class Scene:
 
 @dataclass
 class _View:
-    depth: np.ndarray            # (H, W) float32, ray parameter = Z; inf for the sky
-    layer: np.ndarray            # (H, W) int16
-    boxes: list                  # per shape: (rows, cols) slices or None
+    depth: np.ndarray  # (H, W) float32, ray parameter = Z; inf for the sky
+    layer: np.ndarray  # (H, W) int16
+    boxes: list  # per shape: (rows, cols) slices or None
 
 
-def _cast(scene: Scene, view: int, dirs: tuple[np.ndarray, np.ndarray] | None = None,
-          depth: np.ndarray | None = None, t_min: np.ndarray | None = None) -> _View:
+def _cast(
+    scene: Scene,
+    view: int,
+    dirs: tuple[np.ndarray, np.ndarray] | None = None,
+    depth: np.ndarray | None = None,
+    t_min: np.ndarray | None = None,
+) -> _View:
     """Nearest hits of the rays of one view: (depth, layer id, each shape's screen box).
 
     dirs: (H, W) ray slopes x and y instead of the camera's pixel grid; depth: initial depth
@@ -949,8 +1012,15 @@ def _footprint(P: Vec, n: Vec, focal: float, baseline: float) -> np.ndarray:
     return (np.sqrt(np.maximum(scale, 0)) * (P[2] / np.float32(focal))).astype(np.float32, copy=False)
 
 
-def _shade(scene: Scene, shape: Shape, P: Vec, O: tuple[float, float, float], lit: np.ndarray,
-           light: np.ndarray, want_extra: bool) -> tuple[np.ndarray, np.ndarray | None, Vec]:
+def _shade(
+    scene: Scene,
+    shape: Shape,
+    P: Vec,
+    O: tuple[float, float, float],
+    lit: np.ndarray,
+    light: np.ndarray,
+    want_extra: bool,
+) -> tuple[np.ndarray, np.ndarray | None, Vec]:
     """Colours (N, 3) of points P of ``shape`` (the view-independent part), the view's
     highlights (N, 3) or None, and the world normals."""
     cam = scene.camera
@@ -1193,7 +1263,7 @@ def render(scene: Scene, reflections: bool = True) -> dict[str, np.ndarray]:
     views = [_cast(scene, view) for view in (0, 1)]
     out: dict[str, np.ndarray] = {}
     disps = []
-    for view, v in enumerate(views):
+    for v in views:
         with np.errstate(divide="ignore"):
             disps.append((np.float32(fb) / v.depth).astype(np.float32))
     gain = None
@@ -1231,11 +1301,13 @@ def _rotation(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random rotation (rows = axes)."""
     q = rng.standard_normal(4)
     a, b, c, d = q / np.linalg.norm(q)
-    return np.array([
-        [a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
-        [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
-        [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
-    ])
+    return np.array(
+        [
+            [a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+            [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
+            [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
+        ]
+    )
 
 
 def _frame_about(up: np.ndarray, heading: np.ndarray, yaw: float) -> np.ndarray:
@@ -1275,14 +1347,14 @@ def _cutout_mask(rng: np.random.Generator, kind: str | None = None) -> np.ndarra
         mask = ((noise + 0.6 * (1 - r)) > 0.75).astype(np.uint8) * 255
         if kind == "tree":
             w = max(2, int(m * rng.uniform(0.04, 0.1)))
-            mask[int(m * 0.55):, int(c) - w:int(c) + w] = 255
+            mask[int(m * 0.55) :, int(c) - w : int(c) + w] = 255
     else:  # fence: posts and rails
         posts = int(rng.integers(3, 9))
         w = max(2, int(m / posts * rng.uniform(0.15, 0.5)))
         for x in np.linspace(w, m - w, posts):
-            mask[:, int(x) - w // 2:int(x) + (w + 1) // 2] = 255
+            mask[:, int(x) - w // 2 : int(x) + (w + 1) // 2] = 255
         for y in rng.uniform(0.1, 0.9, int(rng.integers(1, 4))) * m:
-            mask[int(y) - w // 2:int(y) + w // 2 + 1] = 255
+            mask[int(y) - w // 2 : int(y) + w // 2 + 1] = 255
     # Row 0 of the mask is local y = -half_v; the makers draw images top down, local y is up.
     return np.ascontiguousarray(mask[::-1])
 
@@ -1304,8 +1376,15 @@ class _Builder:
         self.H, self.W = H, W
 
     # ------------------------------------------------------------------ materials
-    def material(self, z_ref: float, kinds: Sequence[int] | None = None, natural: bool | None = None,
-                 background: bool = False, macro: bool = False, specular: bool = True) -> Material:
+    def material(
+        self,
+        z_ref: float,
+        kinds: Sequence[int] | None = None,
+        natural: bool | None = None,
+        background: bool = False,
+        macro: bool = False,
+        specular: bool = True,
+    ) -> Material:
         rng, cfg = self.rng, self.cfg
         if natural is None:
             natural = rng.random() < cfg.natural_prob
@@ -1332,10 +1411,24 @@ class _Builder:
             spec, shin = rng.uniform(0.1, 0.6), float(np.exp(rng.uniform(np.log(8), np.log(200))))
         macro_spec = None
         if macro:
-            macro_spec = (_bank(_NOISE, int(rng.integers(_BANK_PER_KIND))), density / rng.uniform(16, 64),
-                          rng.uniform(0.1, 0.45))
-        return Material(texture, density, rng.uniform(0, 2 * np.pi), rng.uniform(0, 4096, 2), tint,
-                        rng.uniform(0.6, 1.4), perm, grain, spec, shin, macro_spec)
+            macro_spec = (
+                _bank(_NOISE, int(rng.integers(_BANK_PER_KIND))),
+                density / rng.uniform(16, 64),
+                rng.uniform(0.1, 0.45),
+            )
+        return Material(
+            texture,
+            density,
+            rng.uniform(0, 2 * np.pi),
+            rng.uniform(0, 4096, 2),
+            tint,
+            rng.uniform(0.6, 1.4),
+            perm,
+            grain,
+            spec,
+            shin,
+            macro_spec,
+        )
 
     # ------------------------------------------------------------------ objects
     def inverse_depth(self, q_lo: float) -> float:
@@ -1344,7 +1437,9 @@ class _Builder:
 
     def object_kind(self) -> str:
         kinds = self.cfg.objects
-        weights = np.array([{"sphere": 1.0, "cylinder": 1.0, "box": 1.2, "bumps": 0.4, "cutout": 1.0}[k] for k in kinds])
+        weights = np.array(
+            [{"sphere": 1.0, "cylinder": 1.0, "box": 1.2, "bumps": 0.4, "cutout": 1.0}[k] for k in kinds]
+        )
         return str(kinds[int(self.rng.choice(len(kinds), p=weights / weights.sum()))])
 
     def make(self, kind: str, centre: np.ndarray, radius: float, axes: np.ndarray, z_ref: float) -> Shape:
@@ -1392,8 +1487,9 @@ class _Builder:
         shape = self.make(self.object_kind(), centre, radius, _rotation(rng), z)
         return self.push_back(shape, np.array([0.0, 0.0, 1.0]))
 
-    def standing(self, kind: str, ground_point: np.ndarray, up: np.ndarray, height: float,
-                 width: float, heading: np.ndarray) -> Shape:
+    def standing(
+        self, kind: str, ground_point: np.ndarray, up: np.ndarray, height: float, width: float, heading: np.ndarray
+    ) -> Shape:
         """An upright object of ``kind`` on a support plane at ``ground_point``."""
         rng = self.rng
         z_ref = max(float(ground_point[2]), 1.0)
@@ -1414,21 +1510,40 @@ class _Builder:
             n = int(rng.integers(2, 4))
             amps = rng.uniform(0.05, 0.2, n) * peak
             waves = rng.uniform(-1, 1, (n, 2)) * (2 * np.pi / np.array([a, b])) * rng.uniform(0.5, 1.5)
-            return HeightField(ground_point - up * 0.02 * peak, axes, a, b, peak - amps.sum(), amps, waves,
-                               rng.uniform(0, 2 * np.pi, n), material)
+            return HeightField(
+                ground_point - up * 0.02 * peak,
+                axes,
+                a,
+                b,
+                peak - amps.sum(),
+                amps,
+                waves,
+                rng.uniform(0, 2 * np.pi, n),
+                material,
+            )
         # Cut-outs stand facing the camera, give or take.
         facing = _frame_about(up, heading, np.pi / 2 + rng.uniform(-0.8, 0.8))
         cut_axes = np.array([facing[0], up, np.cross(facing[0], up)])
         mask_kind = str(rng.choice(["tree", "fence", "polygon", "branch"], p=[0.4, 0.25, 0.2, 0.15]))
-        return Cutout(ground_point + up * height / 2, cut_axes, width / 2, height / 2,
-                      _cutout_mask(rng, mask_kind), self.material(z_ref, kinds=[_FOLIAGE]) if mask_kind == "tree" else material)
+        return Cutout(
+            ground_point + up * height / 2,
+            cut_axes,
+            width / 2,
+            height / 2,
+            _cutout_mask(rng, mask_kind),
+            self.material(z_ref, kinds=[_FOLIAGE]) if mask_kind == "tree" else material,
+        )
 
     # ------------------------------------------------------------------ environment helpers
     def corner_rays(self) -> list[tuple[tuple[float, float, float], np.ndarray]]:
         cam = self.camera
         xs, ys = (0.0, self.W - 1.0), (0.0, self.H - 1.0)
-        return [(cam.origin(v), np.array([(x - self.cx) / self.f, (y - self.cy) / self.f, 1.0]))
-                for v in (0, 1) for x in xs for y in ys]
+        return [
+            (cam.origin(v), np.array([(x - self.cx) / self.f, (y - self.cy) / self.f, 1.0]))
+            for v in (0, 1)
+            for x in xs
+            for y in ys
+        ]
 
     def offset_for(self, normal: np.ndarray, q_max: float) -> float | None:
         """Offset c of the plane normal . P = c that the image corners of both views see at
@@ -1446,7 +1561,9 @@ class _Builder:
         x = _unit(np.cross(heading, normal)) if abs(heading @ normal) < 0.99 else _unit(np.cross([1.0, 0, 0], normal))
         return Plane(normal * offset, np.array([x, np.cross(normal, x), normal]), material)
 
-    def light(self, up: np.ndarray, right: np.ndarray, forward: np.ndarray, elevation: tuple[float, float]) -> np.ndarray:
+    def light(
+        self, up: np.ndarray, right: np.ndarray, forward: np.ndarray, elevation: tuple[float, float]
+    ) -> np.ndarray:
         rng = self.rng
         el = np.deg2rad(rng.uniform(*elevation))
         az = rng.uniform(0, 2 * np.pi)
@@ -1478,9 +1595,15 @@ class _Builder:
             if np.isfinite(extent):
                 material.fit(extent, rng)
         return Scene(
-            camera=self.camera, shapes=self.shapes, shading=cfg.materials, shadows=cfg.shadows,
-            ambient=rng.uniform(0.25, 0.55), diffuse=rng.uniform(0.5, 0.9),
-            light_rgb=rng.uniform(0.9, 1.1, 3).astype(np.float32), exposure=rng.uniform(0.35, 0.55), **kwargs,
+            camera=self.camera,
+            shapes=self.shapes,
+            shading=cfg.materials,
+            shadows=cfg.shadows,
+            ambient=rng.uniform(0.25, 0.55),
+            diffuse=rng.uniform(0.5, 0.9),
+            light_rgb=rng.uniform(0.9, 1.1, 3).astype(np.float32),
+            exposure=rng.uniform(0.35, 0.55),
+            **kwargs,
         )
 
     # ------------------------------------------------------------------ layouts
@@ -1503,16 +1626,27 @@ class _Builder:
             road.saturation = rng.uniform(0.0, 0.3)
             lanes = int(rng.integers(1, 4))
             half = h * rng.uniform(1.2, 2.2) * lanes
-            material: Material = RoadMaterial(road, field, rng.uniform(-0.5, 0.5) * half, half, lanes,
-                                              h * rng.uniform(0.05, 0.1), (h * rng.uniform(4, 8), h * rng.uniform(1.5, 3)),
-                                              rng.uniform(0.8, 0.95, 3) * [1, 1, rng.uniform(0.5, 1)])
+            material: Material = RoadMaterial(
+                road,
+                field,
+                rng.uniform(-0.5, 0.5) * half,
+                half,
+                lanes,
+                h * rng.uniform(0.05, 0.1),
+                (h * rng.uniform(4, 8), h * rng.uniform(1.5, 3)),
+                rng.uniform(0.8, 0.95, 3) * [1, 1, rng.uniform(0.5, 1)],
+            )
         elif ground_kind == "water":
             water = self.material(z_near, kinds=[_WATER], natural=False, background=True)
             water.specular, water.shininess = rng.uniform(0.3, 0.9), rng.uniform(60, 400)
             width = h * rng.uniform(4, 40)
-            material = RiverMaterial(water, field, rng.uniform(-0.3, 0.3) * width, width,
-                                     (width * rng.uniform(0, 0.5), 2 * np.pi / (h * rng.uniform(20, 200)),
-                                      rng.uniform(0, 2 * np.pi)))
+            material = RiverMaterial(
+                water,
+                field,
+                rng.uniform(-0.3, 0.3) * width,
+                width,
+                (width * rng.uniform(0, 0.5), 2 * np.pi / (h * rng.uniform(20, 200)), rng.uniform(0, 2 * np.pi)),
+            )
         else:
             material = field
         ground = Plane(down * h, _ground_axes(up, heading), material)
@@ -1528,8 +1662,15 @@ class _Builder:
             xs, heights = _profile(rng, z * self.W / self.f * 3, top_px * z / self.f)
             axes = _frame_about(up, forward, np.pi / 2 + rng.uniform(-0.3, 0.3))
             sky_axes = np.array([axes[0], up, np.cross(axes[0], up)])
-            self.shapes.append(Skyline(base, sky_axes, xs, heights,
-                                       self.material(z, kinds=[_FOLIAGE, _NOISE], background=True, specular=False)))
+            self.shapes.append(
+                Skyline(
+                    base,
+                    sky_axes,
+                    xs,
+                    heights,
+                    self.material(z, kinds=[_FOLIAGE, _NOISE], background=True, specular=False),
+                )
+            )
         q_lo = q_far * 1.5
         # Poles and wires.
         if cfg.poles and rng.random() < 0.6:
@@ -1546,7 +1687,12 @@ class _Builder:
             # At most most of the image tall: a near object must not hide the whole scene.
             size = min(h * np.exp(rng.uniform(np.log(0.15), np.log(3.0))), rng.uniform(0.3, 0.9) * H * z / self.f)
             kind = self.object_kind()
-            if kind in ("sphere", "cylinder") and "sphere" in cfg.objects and "cylinder" in cfg.objects and rng.random() < 0.3:
+            if (
+                kind in ("sphere", "cylinder")
+                and "sphere" in cfg.objects
+                and "cylinder" in cfg.objects
+                and rng.random() < 0.3
+            ):
                 self.tree(point, up, size * 2, forward)
                 continue
             width = size * rng.uniform(0.3, 1.2)
@@ -1557,15 +1703,34 @@ class _Builder:
         zenith = horizon_rgb if style == 0 else rng.uniform([0.15, 0.3, 0.55], [0.55, 0.7, 0.95])
         if rng.random() < 0.15:  # overcast or dusk
             zenith = horizon_rgb * rng.uniform(0.6, 1.0, 3)
-        sky = Sky(up, right, forward, horizon_rgb, zenith, rng.uniform(0.3, 0.7) if style == 2 else 0.0,
-                  np.full(3, rng.uniform(0.8, 1.0)) * rng.uniform(0.95, 1.0, 3), rng.uniform(4.0, 16.0), self.f,
-                  tuple(rng.uniform(0, 1000, 2)))
+        sky = Sky(
+            up,
+            right,
+            forward,
+            horizon_rgb,
+            zenith,
+            rng.uniform(0.3, 0.7) if style == 2 else 0.0,
+            np.full(3, rng.uniform(0.8, 1.0)) * rng.uniform(0.95, 1.0, 3),
+            rng.uniform(4.0, 16.0),
+            self.f,
+            tuple(rng.uniform(0, 1000, 2)),
+        )
         light = self.light(up, right, forward, (15, 75))
-        ripple = (rng.uniform(1, 6) / h, rng.uniform(4, 16) / h, rng.uniform(0, 2 * np.pi),
-                  rng.uniform(0.0, 0.006), rng.uniform(0.003, 0.02))
-        return self.scene(sky=sky, light=light, receivers=tuple(receivers),
-                          water=0 if ground_kind == "water" else None, reflectivity=rng.uniform(0.6, 1.0),
-                          ripple=ripple)
+        ripple = (
+            rng.uniform(1, 6) / h,
+            rng.uniform(4, 16) / h,
+            rng.uniform(0, 2 * np.pi),
+            rng.uniform(0.0, 0.006),
+            rng.uniform(0.003, 0.02),
+        )
+        return self.scene(
+            sky=sky,
+            light=light,
+            receivers=tuple(receivers),
+            water=0 if ground_kind == "water" else None,
+            reflectivity=rng.uniform(0.6, 1.0),
+            ripple=ripple,
+        )
 
     def ground_point(self, down: np.ndarray, h: float, x: float, z: float) -> np.ndarray:
         """The point of the plane down . P = h at depth z below image column x."""
@@ -1579,8 +1744,13 @@ class _Builder:
         z_ref = max(float(point[2]), 1.0)
         trunk_r = height * rng.uniform(0.015, 0.05)
         trunk_h = height * rng.uniform(0.4, 0.7)
-        trunk = Cylinder(point + up * trunk_h / 2, _frame_about(up, forward, 0.0), trunk_r, trunk_h / 2,
-                         self.material(z_ref, kinds=[_NOISE]))
+        trunk = Cylinder(
+            point + up * trunk_h / 2,
+            _frame_about(up, forward, 0.0),
+            trunk_r,
+            trunk_h / 2,
+            self.material(z_ref, kinds=[_NOISE]),
+        )
         shapes = [trunk]
         crown_r = height * rng.uniform(0.15, 0.35)
         foliage = self.material(z_ref, kinds=[_FOLIAGE], natural=False, specular=False)
@@ -1648,8 +1818,10 @@ class _Builder:
         across, along = room[1] * -1, room[0]
         # Room in units of the camera's height above the floor, then scaled to the near limit.
         dims = {
-            "floor": (-up, 1.0), "ceiling": (up, rng.uniform(0.3, 1.5)),
-            "left": (-across, rng.uniform(0.8, 4.0)), "right": (across, rng.uniform(0.8, 4.0)),
+            "floor": (-up, 1.0),
+            "ceiling": (up, rng.uniform(0.3, 1.5)),
+            "left": (-across, rng.uniform(0.8, 4.0)),
+            "right": (across, rng.uniform(0.8, 4.0)),
             "back": (along, rng.uniform(2.5, 10.0)),
         }
         g = rng.uniform(*cfg.ground_disp)
@@ -1663,8 +1835,9 @@ class _Builder:
         for name, (normal, c) in dims.items():
             z_ref = 1 / g
             natural = None if name in ("back", "left", "right") else (rng.random() < 0.4)
-            material = self.material(z_ref, natural=natural, background=True, macro=name == "floor",
-                                     specular=name == "floor")
+            material = self.material(
+                z_ref, natural=natural, background=True, macro=name == "floor", specular=name == "floor"
+            )
             receivers.append(len(self.shapes))
             self.shapes.append(self.plane(normal, c * scale, along if name in ("floor", "ceiling") else up, material))
         hc = scale  # camera height above the floor
@@ -1686,8 +1859,14 @@ class _Builder:
             size = t / self.f * self.H * rng.uniform(0.1, 0.3)
             axes = np.array([back_plane.axes[0], back_plane.axes[1], back_plane.normal])
             half = (size * rng.uniform(0.6, 1.4), size, size * 0.02)
-            self.shapes.append(Box(d * t - back_plane.normal * size * 0.02, axes, half,
-                                   self.material(t, natural=True if self.natural else None, specular=True)))
+            self.shapes.append(
+                Box(
+                    d * t - back_plane.normal * size * 0.02,
+                    axes,
+                    half,
+                    self.material(t, natural=True if self.natural else None, specular=True),
+                )
+            )
         for i in range(placed, count):
             if rng.random() < 0.5:
                 self.shapes.append(self.floating(q_lo, near=i == placed and rng.random() < 0.6))
@@ -1696,8 +1875,9 @@ class _Builder:
             point = floor_point(rng.uniform(-0.1, 1.1) * self.W, 1 / q)
             size = min(hc * np.exp(rng.uniform(np.log(0.1), np.log(1.2))), rng.uniform(0.3, 0.9) * self.H / q / self.f)
             kind = self.object_kind()
-            self.shapes.append(self.push_back(
-                self.standing(kind, point, up, size, size * rng.uniform(0.3, 1.5), along), along))
+            self.shapes.append(
+                self.push_back(self.standing(kind, point, up, size, size * rng.uniform(0.3, 1.5), along), along)
+            )
         light = self.light(up, right, forward, (30, 85))
         return self.scene(light=light, receivers=tuple(receivers))
 
@@ -1740,8 +1920,14 @@ class _Builder:
                 break
             tilt = tilt / 2
         c = self.offset_for(normal, q_bg)
-        self.shapes.append(self.plane(normal, c, np.array([0.0, -1.0, 0.0]),
-                                      self.material(1 / q_bg, background=True, macro=rng.random() < 0.5)))
+        self.shapes.append(
+            self.plane(
+                normal,
+                c,
+                np.array([0.0, -1.0, 0.0]),
+                self.material(1 / q_bg, background=True, macro=rng.random() < 0.5),
+            )
+        )
         count = int(rng.integers(cfg.num_objects[0], cfg.num_objects[1] + 1))
         for i in range(count):
             self.shapes.append(self.floating(q_bg * 1.05, near=i == 0 and rng.random() < 0.7))
@@ -1803,8 +1989,9 @@ def build_scene(config: SyntheticConfig, rng: np.random.Generator, natural: Sequ
 # ------------------------------------------------------------------------------- camera effects
 
 
-def _camera_effects(image: np.ndarray, config: SyntheticConfig, rng: np.random.Generator,
-                    vignette: np.ndarray | None, grey: bool) -> np.ndarray:
+def _camera_effects(
+    image: np.ndarray, config: SyntheticConfig, rng: np.random.Generator, vignette: np.ndarray | None, grey: bool
+) -> np.ndarray:
     """One view through its camera: exposure and white balance, vignetting, defocus, gamma,
     signal-dependent noise, 8-bit JPEG."""
     cfg = config
@@ -1847,7 +2034,9 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return np.repeat(luma[..., None], 3, 2)
 
 
-def generate(config: SyntheticConfig, rng: np.random.Generator, natural: Sequence[Texture] = ()) -> dict[str, np.ndarray]:
+def generate(
+    config: SyntheticConfig, rng: np.random.Generator, natural: Sequence[Texture] = ()
+) -> dict[str, np.ndarray]:
     """One v2 pair in the output format of :meth:`ltnet.data.synthetic.SyntheticStereo.generate`."""
     scene = build_scene(config, rng, natural)
     out = render(scene)
@@ -1870,6 +2059,6 @@ def generate(config: SyntheticConfig, rng: np.random.Generator, natural: Sequenc
             image = _grey(image)
         if strength > 0:
             # Each lens of the pair vignettes a little differently.
-            vignette = 1 - np.float32(strength * rng.uniform(0.85, 1.15)) * r2**np.float32(rng.uniform(1.0, 2.0))
+            vignette = 1 - np.float32(strength * rng.uniform(0.85, 1.15)) * r2 ** np.float32(rng.uniform(1.0, 2.0))
         out[name] = _camera_effects(image, config, rng, vignette, grey)
     return out

@@ -61,9 +61,24 @@ _TEXTURE_SIGMA = 0.8
 # scikit-image sample images used as textures: photographs and natural surfaces. The stereo
 # motorcycle pair is left out on purpose: it is our one real evaluation pair.
 _SKIMAGE_TEXTURES = (
-    "astronaut", "brick", "camera", "cat", "cell", "coffee", "coins", "colorwheel", "grass",
-    "gravel", "hubble_deep_field", "immunohistochemistry", "moon", "page", "retina", "rocket",
-    "text", "clock",
+    "astronaut",
+    "brick",
+    "camera",
+    "cat",
+    "cell",
+    "coffee",
+    "coins",
+    "colorwheel",
+    "grass",
+    "gravel",
+    "hubble_deep_field",
+    "immunohistochemistry",
+    "moon",
+    "page",
+    "retina",
+    "rocket",
+    "text",
+    "clock",
 )
 
 
@@ -167,13 +182,9 @@ class SyntheticConfig:
                 )
 
         if self.height < 16 or self.width < 16:
-            raise ValueError(
-                f"SyntheticConfig: height and width must be >= 16, got {self.height}x{self.width}"
-            )
+            raise ValueError(f"SyntheticConfig: height and width must be >= 16, got {self.height}x{self.width}")
         if not 1 <= self.max_disp <= self.width:
-            raise ValueError(
-                f"SyntheticConfig: max_disp must be in [1, width={self.width}], got {self.max_disp}"
-            )
+            raise ValueError(f"SyntheticConfig: max_disp must be in [1, width={self.width}], got {self.max_disp}")
         ordered("num_shapes")
         ordered("background_disp")
         if self.background_disp[1] >= 1:
@@ -360,9 +371,7 @@ def _texture_foliage(rng: np.random.Generator, size: int) -> np.ndarray:
     centres = rng.integers(0, size, (count, 2))
     axes = rng.integers(2, 9, (count, 2))
     angles = rng.uniform(0, 180, count)
-    greens = np.stack(
-        [rng.uniform(0.05, 0.4, count), rng.uniform(0.25, 0.75, count), rng.uniform(0.02, 0.3, count)], 1
-    )
+    greens = np.stack([rng.uniform(0.05, 0.4, count), rng.uniform(0.25, 0.75, count), rng.uniform(0.02, 0.3, count)], 1)
     leaves = zip(centres.tolist(), axes.tolist(), angles.tolist(), greens.tolist())
     for (cx, cy), (ax, ay), angle, colour in leaves:
         cv2.ellipse(image, (cx, cy), (ax, ay), angle, 0, 360, colour, -1)
@@ -373,14 +382,19 @@ def _texture_natural(rng: np.random.Generator, size: int, pool: Sequence[np.ndar
     source = pool[int(rng.integers(len(pool)))]
     top = int(rng.integers(0, source.shape[0] - size + 1))
     left = int(rng.integers(0, source.shape[1] - size + 1))
-    crop = source[top:top + size, left:left + size]
+    crop = source[top : top + size, left : left + size]
     if rng.random() < 0.3:
         crop = crop[..., rng.permutation(3)]
     return crop * rng.uniform(0.7, 1.2, 3).astype(np.float32)
 
 
 _PROCEDURAL = (
-    _texture_noise, _texture_stripes, _texture_checker, _texture_flat, _texture_water, _texture_foliage,
+    _texture_noise,
+    _texture_stripes,
+    _texture_checker,
+    _texture_flat,
+    _texture_water,
+    _texture_foliage,
 )
 # Flat textures are rare and never the background: a first training run on scenes whose
 # background (most of the pixels) was often near-uniform learned the disparity prior, not matching.
@@ -396,7 +410,10 @@ _GRAIN_AMPLITUDE = (0.05, 0.25)  # before the band-limiting blur, which divides 
 
 
 def _texture(
-    rng: np.random.Generator, extent: float, natural_prob: float, pool: Sequence[np.ndarray],
+    rng: np.random.Generator,
+    extent: float,
+    natural_prob: float,
+    pool: Sequence[np.ndarray],
     background: bool = False,
 ) -> np.ndarray:
     """A random texture with at least ``extent`` texels a side (up to TEXTURE_SIZE; beyond that it
@@ -431,9 +448,7 @@ def _finish_texture(rng: np.random.Generator, texture: np.ndarray, flat: bool) -
 # --------------------------------------------------------------------------------- shape masks
 
 
-def _draw_shape(
-    mask: np.ndarray, rng: np.random.Generator, height: int, width: int, max_disp: float
-) -> None:
+def _draw_shape(mask: np.ndarray, rng: np.random.Generator, height: int, width: int, max_disp: float) -> None:
     """Rasterise one random shape (value 1) into the (H, Wc) uint8 canvas, in left-view columns.
 
     Centres fall in the left image or a little to its right (seen by the right camera only).
@@ -458,17 +473,22 @@ def _draw_shape(
             half = radius * rng.uniform(1.0, 3.0)
             end = np.array([np.cos(angle), np.sin(angle)]) * half
             p0, p1 = np.array([cx, cy]) - end, np.array([cx, cy]) + end
-            cv2.line(mask, tuple(np.round(p0).astype(int)), tuple(np.round(p1).astype(int)), 1,
-                     int(rng.integers(1, 7)))
+            cv2.line(mask, tuple(np.round(p0).astype(int)), tuple(np.round(p1).astype(int)), 1, int(rng.integers(1, 7)))
         else:
             _draw_branch(mask, rng, np.array([cx, cy]), rng.uniform(0, 2 * np.pi), radius, 3)
 
 
-def _draw_branch(mask: np.ndarray, rng: np.random.Generator, start: np.ndarray, angle: float,
-                 length: float, depth: int) -> None:
+def _draw_branch(
+    mask: np.ndarray, rng: np.random.Generator, start: np.ndarray, angle: float, length: float, depth: int
+) -> None:
     end = start + length * np.array([np.cos(angle), np.sin(angle)])
-    cv2.line(mask, tuple(np.round(start).astype(int)), tuple(np.round(end).astype(int)), 1,
-             max(1, depth - int(rng.integers(0, 2))))
+    cv2.line(
+        mask,
+        tuple(np.round(start).astype(int)),
+        tuple(np.round(end).astype(int)),
+        1,
+        max(1, depth - int(rng.integers(0, 2))),
+    )
     if depth > 1:
         for _ in range(int(rng.integers(1, 3))):
             turn, shrink = rng.uniform(-0.9, 0.9), rng.uniform(0.45, 0.8)
@@ -486,10 +506,11 @@ class _Views:
         self.disp = [np.full((height, width), -np.inf, np.float32) for _ in range(2)]
         self.layer = [np.full((height, width), -1, np.int16) for _ in range(2)]
 
-    def composite(self, view: int, y0: int, x0: int, colour: np.ndarray, disp: np.ndarray,
-                  mask: np.ndarray, layer: int) -> None:
+    def composite(
+        self, view: int, y0: int, x0: int, colour: np.ndarray, disp: np.ndarray, mask: np.ndarray, layer: int
+    ) -> None:
         h, w = disp.shape
-        region = np.s_[y0:y0 + h, x0:x0 + w]
+        region = np.s_[y0 : y0 + h, x0 : x0 + w]
         take = mask & (disp > self.disp[view][region])
         np.copyto(self.image[view][region], colour, where=take[..., None])
         np.copyto(self.disp[view][region], disp, where=take)
@@ -505,9 +526,16 @@ def _affine_grid_disp(plane: tuple[float, float, float], G: np.ndarray, h: int, 
     return (a + coef[2] + coef[0] * i + coef[1] * j).astype(np.float32)
 
 
-def _render_layer(views: _Views, layer: int, mask: np.ndarray, bbox: tuple[int, int, int, int],
-                  plane: tuple[float, float, float], texture: np.ndarray, texture_map: np.ndarray,
-                  width: int) -> None:
+def _render_layer(
+    views: _Views,
+    layer: int,
+    mask: np.ndarray,
+    bbox: tuple[int, int, int, int],
+    plane: tuple[float, float, float],
+    texture: np.ndarray,
+    texture_map: np.ndarray,
+    width: int,
+) -> None:
     """Render one planar layer into both views.
 
     mask: (H, Wc) uint8 in left-view columns; bbox: its (x, y, w, h); plane: (a, b, c) with
@@ -520,10 +548,16 @@ def _render_layer(views: _Views, layer: int, mask: np.ndarray, bbox: tuple[int, 
     x0, x1 = max(bx, 0), min(bx + bw, width)
     if x1 > x0:
         G = np.array([[1.0, 0.0, x0], [0.0, 1.0, by]])  # (i, j, 1) -> (x, y)
-        colour = cv2.warpAffine(texture, texture_map @ np.vstack([G, [0, 0, 1]]), (x1 - x0, bh),
-                                flags=warp_flags, borderMode=cv2.BORDER_REFLECT_101)
-        views.composite(0, by, x0, colour, _affine_grid_disp(plane, G, bh, x1 - x0),
-                        mask[by:by + bh, x0:x1].astype(bool), layer)
+        colour = cv2.warpAffine(
+            texture,
+            texture_map @ np.vstack([G, [0, 0, 1]]),
+            (x1 - x0, bh),
+            flags=warp_flags,
+            borderMode=cv2.BORDER_REFLECT_101,
+        )
+        views.composite(
+            0, by, x0, colour, _affine_grid_disp(plane, G, bh, x1 - x0), mask[by : by + bh, x0:x1].astype(bool), layer
+        )
     # Right view: x' = x - d = (1 - b) x - a - c y, so x = (x' + a + c y) / (1 - b).
     corners_x = np.array([bx, bx + bw - 1, bx, bx + bw - 1], np.float64)
     corners_y = np.array([by, by, by + bh - 1, by + bh - 1], np.float64)
@@ -534,11 +568,18 @@ def _render_layer(views: _Views, layer: int, mask: np.ndarray, bbox: tuple[int, 
     k = 1.0 / (1.0 - b)
     G = np.array([[k, c * k, (r0 + a + c * by) * k], [0.0, 1.0, by]])
     G3 = np.vstack([G, [0, 0, 1]])
-    colour = cv2.warpAffine(texture, texture_map @ G3, (r1 - r0, bh), flags=warp_flags,
-                            borderMode=cv2.BORDER_REFLECT_101)
+    colour = cv2.warpAffine(
+        texture, texture_map @ G3, (r1 - r0, bh), flags=warp_flags, borderMode=cv2.BORDER_REFLECT_101
+    )
     # Nearest: a right pixel belongs to the layer if its surface point rounds into the mask.
-    right_mask = cv2.warpAffine(mask, G, (r1 - r0, bh), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    right_mask = cv2.warpAffine(
+        mask,
+        G,
+        (r1 - r0, bh),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
     disp = _affine_grid_disp(plane, G, bh, r1 - r0)
     views.composite(1, by, r0, colour, disp, right_mask.astype(bool), layer)
 
@@ -587,15 +628,13 @@ class SyntheticStereo:
         ((256, 512, 3), (256, 512))
     """
 
-    def __init__(self, config: SyntheticConfig | None = None,
-                 textures: Sequence[np.ndarray] | None = None) -> None:
+    def __init__(self, config: SyntheticConfig | None = None, textures: Sequence[np.ndarray] | None = None) -> None:
         self.config = config or SyntheticConfig()
         pool = natural_textures() if textures is None else tuple(textures)
         for i, t in enumerate(pool):
             if t.ndim != 3 or t.shape[2] != 3 or min(t.shape[:2]) < TEXTURE_SIZE:
                 raise ValueError(
-                    f"SyntheticStereo: textures[{i}] must be (h, w, 3) with h, w >= {TEXTURE_SIZE}, "
-                    f"got {t.shape}"
+                    f"SyntheticStereo: textures[{i}] must be (h, w, 3) with h, w >= {TEXTURE_SIZE}, got {t.shape}"
                 )
         self.textures = tuple(np.ascontiguousarray(t, dtype=np.float32) for t in pool)
         self._pyramids: tuple | None = None  # the pool as mip pyramids, built when v2 first needs them
@@ -620,7 +659,11 @@ class SyntheticStereo:
         return texture, np.hstack([A, offset[:, None]])
 
     def _plane(
-        self, rng: np.random.Generator, bbox: tuple[int, int, int, int], low: float, high: float,
+        self,
+        rng: np.random.Generator,
+        bbox: tuple[int, int, int, int],
+        low: float,
+        high: float,
         slope: float,
     ) -> tuple[float, float, float]:
         """A plane d = a + b x + c y that stays in [low, high] over the bbox."""

@@ -1,9 +1,9 @@
 """Training and evaluation transforms on sample dicts (see :mod:`ltnet.data` for the keys).
 
 Each transform is a callable ``sample -> sample`` that never modifies its input (it returns a
-new dict, or the input itself when it has nothing to do). Geometric transforms move every map of the sample with the images (disparities,
-validity, ``nocc``, ``water``...); photometric ones touch only the images. Images must be in [0, 1]
-until :class:`Normalize`, which the standard pipelines apply last.
+new dict, or the input itself when it has nothing to do). Geometric transforms move every map of
+the sample with the images (disparities, validity, ``nocc``, ``water``...); photometric ones touch
+only the images. Images must be in [0, 1] until :class:`Normalize`, which the standard pipelines apply last.
 
 The paper's training pipeline (:func:`train_transform`), as the published LTNet trains:
 
@@ -91,10 +91,7 @@ def _size(sample: Sample) -> tuple[int, int]:
 def _spatial_keys(sample: Sample) -> list[str]:
     """Keys of the tensors laid out like the image: (C, H, W) with the left image's H, W."""
     size = _size(sample)
-    return [
-        k for k, v in sample.items()
-        if isinstance(v, torch.Tensor) and v.ndim == 3 and tuple(v.shape[-2:]) == size
-    ]
+    return [k for k, v in sample.items() if isinstance(v, torch.Tensor) and v.ndim == 3 and tuple(v.shape[-2:]) == size]
 
 
 def _pair_tuple(value: int | Sequence[int], name: str, owner: str) -> tuple[int, int]:
@@ -165,8 +162,9 @@ def _pad_bottom_right(value: torch.Tensor, rows: int, cols: int) -> torch.Tensor
 
     Only there: padding on the left would shift columns and change disparities.
     """
-    padded = F.pad(value.unsqueeze(0).to(torch.float32 if value.dtype == torch.bool else value.dtype),
-                   (0, cols, 0, rows))[0]
+    padded = F.pad(
+        value.unsqueeze(0).to(torch.float32 if value.dtype == torch.bool else value.dtype), (0, cols, 0, rows)
+    )[0]
     return padded.bool() if value.dtype == torch.bool else padded
 
 
@@ -178,7 +176,7 @@ def _crop(sample: Sample, top: int, left: int, height: int, width: int) -> Sampl
         value = sample[key]
         if rows or cols:
             value = _pad_bottom_right(value, rows, cols)
-        out[key] = value[:, top:top + height, left:left + width]
+        out[key] = value[:, top : top + height, left : left + width]
     return out
 
 
@@ -217,9 +215,7 @@ class FixedCrop:
     def __init__(self, size: int | Sequence[int], anchor: str = "bottom_right") -> None:
         self.size = _pair_tuple(size, "size", "FixedCrop")
         if anchor not in ("bottom_right", "top_left", "center"):
-            raise ValueError(
-                f"FixedCrop: anchor must be 'bottom_right', 'top_left' or 'center', got {anchor!r}"
-            )
+            raise ValueError(f"FixedCrop: anchor must be 'bottom_right', 'top_left' or 'center', got {anchor!r}")
         self.anchor = anchor
 
     def __call__(self, sample: Sample) -> Sample:
@@ -271,14 +267,11 @@ class ColorJitter:
 
     def _factors(self) -> tuple[float, float, float, float]:
         return tuple(  # type: ignore[return-value]
-            _uniform(*r, self.generator)
-            for r in (self.brightness, self.gamma, self.contrast, self.saturation)
+            _uniform(*r, self.generator) for r in (self.brightness, self.gamma, self.contrast, self.saturation)
         )
 
     @staticmethod
-    def apply(
-        image: torch.Tensor, brightness: float, gamma: float, contrast: float, saturation: float
-    ) -> torch.Tensor:
+    def apply(image: torch.Tensor, brightness: float, gamma: float, contrast: float, saturation: float) -> torch.Tensor:
         """Jitter one (3, H, W) image in [0, 1] with the given factors."""
         image = (image * brightness).clamp(0.0, 1.0)
         image = image.pow(gamma).clamp(0.0, 1.0)
@@ -333,7 +326,7 @@ class RandomOcclusion:
         top = _randint(0, H - h, self.generator)
         left = _randint(0, W - w, self.generator)
         right = right.clone()
-        right[:, top:top + h, left:left + w] = right.mean(dim=(1, 2), keepdim=True)
+        right[:, top : top + h, left : left + w] = right.mean(dim=(1, 2), keepdim=True)
         out = dict(sample)
         out["right"] = right
         return out
@@ -360,9 +353,7 @@ class LowResGroundTruth:
     def __call__(self, sample: Sample) -> Sample:
         H, W = _size(sample)
         if H % self.factor or W % self.factor:
-            raise ValueError(
-                f"LowResGroundTruth: image size must be a multiple of {self.factor}, got {H}x{W}"
-            )
+            raise ValueError(f"LowResGroundTruth: image size must be a multiple of {self.factor}, got {H}x{W}")
         size = (H // self.factor, W // self.factor)
         out = dict(sample)
         for key in ("disp", "valid", "disp_right", "valid_right"):

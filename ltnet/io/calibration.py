@@ -53,9 +53,7 @@ _SNIFF_CHARS = 4096
 # ---------------------------------------------------------------------------------- geometry
 
 
-def depth_from_disparity(
-    disp: np.ndarray, focal: float, baseline: float, doffs: float = 0.0
-) -> np.ndarray:
+def depth_from_disparity(disp: np.ndarray, focal: float, baseline: float, doffs: float = 0.0) -> np.ndarray:
     """Depth of each pixel of a rectified pair: ``baseline * focal / (disp + doffs)``.
 
     Args:
@@ -118,9 +116,7 @@ def point_cloud_from_depth(
         return points, None
     image = np.asarray(image)
     if image.shape[:2] != depth.shape:
-        raise ValueError(
-            f"point_cloud_from_depth: image must be {depth.shape} [x 3] like depth, got {image.shape}"
-        )
+        raise ValueError(f"point_cloud_from_depth: image must be {depth.shape} [x 3] like depth, got {image.shape}")
     if image.ndim == 2:
         image = image[..., None].repeat(3, axis=2)
     if image.dtype != np.uint8:
@@ -181,16 +177,14 @@ class Calibration:
             if not getattr(self, name) > 0:
                 raise ValueError(f"Calibration: {name} must be > 0, got {getattr(self, name)}")
         if (self.width is None) != (self.height is None):
-            raise ValueError(
-                f"Calibration: width and height go together, got width={self.width} height={self.height}"
-            )
+            raise ValueError(f"Calibration: width and height go together, got width={self.width} height={self.height}")
         for name in ("width", "height"):
             value = getattr(self, name)
             integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
             if value is not None and (not integer or value < 1):
                 raise ValueError(f"Calibration: {name} must be a positive int or None, got {value!r}")
 
-    def for_size(self, height: int, width: int) -> "Calibration":
+    def for_size(self, height: int, width: int) -> Calibration:
         """This calibration for an H x W image: the size is checked against the one it was made
         for, and a missing principal point is put at the image centre.
 
@@ -273,9 +267,7 @@ def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
         key, sep, value = line.partition("=")
         key, value = key.strip(), value.strip()
         if not sep or not key:
-            raise DataFormatError(
-                f"read_middlebury_calib: {path}:{number}: expected 'key=value', got {line!r}"
-            )
+            raise DataFormatError(f"read_middlebury_calib: {path}:{number}: expected 'key=value', got {line!r}")
         if value.startswith("["):
             try:
                 rows = [[float(v) for v in row.split()] for row in value.strip("[]").split(";")]
@@ -284,8 +276,7 @@ def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
                 matrix = np.empty(0)
             if matrix.shape != (3, 3):
                 raise DataFormatError(
-                    f"read_middlebury_calib: {path}:{number}: {key} must be a 3x3 matrix, "
-                    f"got {value!r}"
+                    f"read_middlebury_calib: {path}:{number}: {key} must be a 3x3 matrix, got {value!r}"
                 )
             calib[key] = matrix
             continue

@@ -37,8 +37,7 @@ def load_demo_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from skimage import data
     except ImportError:
         raise ImportError(
-            "the demo pair comes from scikit-image, which is not installed: "
-            "pip install scikit-image (or ltnet[demo])"
+            "the demo pair comes from scikit-image, which is not installed: pip install scikit-image (or ltnet[demo])"
         ) from None
     left, right, gt = data.stereo_motorcycle()
     return left, right, np.asarray(gt, dtype=np.float32)

@@ -76,17 +76,14 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         OutputKind("png", ".png", "colour-mapped disparity, 8-bit RGB"),
         OutputKind("npy", ".npy", "raw float32 disparity in pixels, .npy"),
         OutputKind("pfm", ".pfm", "raw float32 disparity in pixels, .pfm"),
+        OutputKind("png16", "_disp16.png", "uint16 PNG of disparity x 256, KITTI's format (saturates at 256 px)"),
         OutputKind(
-            "png16", "_disp16.png", "uint16 PNG of disparity x 256, KITTI's format (saturates at 256 px)"
-        ),
-        OutputKind(
-            "depth", "_depth.npy",
+            "depth",
+            "_depth.npy",
             "depth in metres, .npy or .pfm by suffix; inf where disparity + doffs <= 0",
             needs_calibration=True,
         ),
-        OutputKind(
-            "ply", ".ply", "coloured point cloud in metres, OpenCV camera frame", needs_calibration=True
-        ),
+        OutputKind("ply", ".ply", "coloured point cloud in metres, OpenCV camera frame", needs_calibration=True),
     )
 }
 # What a prediction writes when no kinds are asked for.

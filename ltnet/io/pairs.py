@@ -93,9 +93,7 @@ def check_pairs(pairs: Iterable[ImagePair], where: str) -> list[ImagePair]:
     names = [pair.name for pair in pairs]
     clashes = sorted({name for name in names if names.count(name) > 1})
     if clashes:
-        raise ValueError(
-            f"{where}: several images share the name {clashes[0]!r}; their outputs would clash"
-        )
+        raise ValueError(f"{where}: several images share the name {clashes[0]!r}; their outputs would clash")
     return pairs
 
 
@@ -129,8 +127,7 @@ def pair_folders(left_dir: PathLike, right_dir: PathLike) -> list[ImagePair]:
     left_dir, right_dir = _folder(fn, "left_dir", left_dir), _folder(fn, "right_dir", right_dir)
     if left_dir.resolve() == right_dir.resolve():
         raise ValueError(
-            f"{fn}: left_dir and right_dir are the same folder ({left_dir}): every image would "
-            "be paired with itself"
+            f"{fn}: left_dir and right_dir are the same folder ({left_dir}): every image would be paired with itself"
         )
     pairs = []
     for left in sorted(left_dir.iterdir()):

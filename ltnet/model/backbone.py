@@ -11,7 +11,8 @@ Shape letters: B batch, C channels, H x W image.
 from __future__ import annotations
 
 import os
-from typing import ClassVar, Mapping, Union
+from collections.abc import Mapping
+from typing import ClassVar
 
 import torch
 import torch.nn as nn
@@ -249,7 +250,7 @@ def imagenet_state_dict_to_backbone(
 
 
 def load_imagenet_weights(
-    backbone: MobileNetV2Backbone, source: Union[str, os.PathLike, Mapping[str, torch.Tensor]]
+    backbone: MobileNetV2Backbone, source: str | os.PathLike | Mapping[str, torch.Tensor]
 ) -> list[str]:
     """Initialise a backbone from torchvision's ImageNet MobileNetV2 weights.
 

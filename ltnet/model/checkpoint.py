@@ -9,7 +9,8 @@ A published checkpoint is a bare state_dict, or one wrapped as ``{"model": ...}`
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Union
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 
@@ -34,10 +35,10 @@ _PICKLE_MAGIC = b"\x80"
 # Keys under which training scripts commonly nest the state_dict.
 _NESTING_KEYS = ("state_dict", "model")
 
-PathOrStateDict = Union[str, os.PathLike, Mapping[str, Any]]
+PathOrStateDict = str | os.PathLike | Mapping[str, Any]
 
 
-def load_file(path: Union[str, os.PathLike], what: str = "checkpoint") -> Any:
+def load_file(path: str | os.PathLike, what: str = "checkpoint") -> Any:
     """``torch.load`` of a checkpoint file onto the CPU, as data only: the one place that opens
     checkpoint files (ours, published, training states, ImageNet weights).
 
@@ -92,7 +93,7 @@ def unwrap_state_dict(obj: Mapping[str, Any]) -> dict[str, torch.Tensor]:
             f"'state_dict' or 'model', got {type(obj).__name__}"
         )
     if obj and all(k.startswith(_WRAPPER_PREFIX) for k in obj):
-        return {k[len(_WRAPPER_PREFIX):]: v for k, v in obj.items()}
+        return {k[len(_WRAPPER_PREFIX) :]: v for k, v in obj.items()}
     return dict(obj)
 
 
@@ -110,7 +111,9 @@ def read_checkpoint(source: PathOrStateDict) -> tuple[dict[str, torch.Tensor], d
     return unwrap_state_dict(obj), metadata
 
 
-def write_checkpoint(path: Union[str, os.PathLike], state_dict: Mapping[str, torch.Tensor], metadata: Mapping[str, Any]) -> None:
+def write_checkpoint(
+    path: str | os.PathLike, state_dict: Mapping[str, torch.Tensor], metadata: Mapping[str, Any]
+) -> None:
     """Write ``{"state_dict": ..., "metadata": ...}`` to ``path``."""
     meta = dict(metadata)
     meta.setdefault("format", CHECKPOINT_FORMAT)
@@ -119,7 +122,7 @@ def write_checkpoint(path: Union[str, os.PathLike], state_dict: Mapping[str, tor
 
 def write_release_checkpoint(
     source: PathOrStateDict,
-    path: Union[str, os.PathLike],
+    path: str | os.PathLike,
     dtype: torch.dtype = torch.float16,
     **metadata: Any,
 ) -> None:

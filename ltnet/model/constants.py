@@ -72,7 +72,7 @@ def padded_size(height: int, width: int, max_disp: int) -> tuple[int, int]:
     return round_up(height, SIZE_MULTIPLE), max(round_up(width, SIZE_MULTIPLE), max_disp)
 
 
-def replicate_border_(padded: "torch.Tensor", height: int, width: int) -> "torch.Tensor":
+def replicate_border_(padded: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """Fill ``padded[..., height:, :]`` and ``padded[..., :, width:]`` in place by replicating the
     last real row and column, as ``F.pad(mode="replicate")`` on the bottom and right does.
 
@@ -93,7 +93,7 @@ def replicate_border_(padded: "torch.Tensor", height: int, width: int) -> "torch
     return padded
 
 
-def pad_to_network(image: "torch.Tensor", max_disp: int) -> "torch.Tensor":
+def pad_to_network(image: torch.Tensor, max_disp: int) -> torch.Tensor:
     """(B, C, H, W) -> (B, C, Hp, Wp) of :func:`padded_size`, replicating the bottom and right
     border (see :func:`replicate_border_`); crop the network's output back with ``[..., :H, :W]``."""
     import torch.nn.functional as F

@@ -8,7 +8,7 @@ so a published state_dict loads without renaming.
 
 from __future__ import annotations
 
-from typing import Sequence, Union
+from collections.abc import Sequence
 
 import torch
 import torch.nn as nn
@@ -27,7 +27,7 @@ LEAKY_SLOPE = 0.01
 # Transposed convolutions that double the resolution: kernel 4, stride 2, padding 1.
 UP_KERNEL, UP_STRIDE, UP_PADDING = 4, 2, 1
 
-_Size = Union[int, Sequence[int]]
+_Size = int | Sequence[int]
 
 
 def leaky_relu(x: torch.Tensor) -> torch.Tensor:
@@ -113,9 +113,7 @@ class Conv2x(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int, *, bn: bool = True, relu: bool = True) -> None:
         super().__init__()
-        self.conv1 = BasicConv(
-            in_channels, out_channels, UP_KERNEL, UP_STRIDE, UP_PADDING, deconv=True
-        )
+        self.conv1 = BasicConv(in_channels, out_channels, UP_KERNEL, UP_STRIDE, UP_PADDING, deconv=True)
         self.conv2 = BasicConv(2 * out_channels, 2 * out_channels, 3, 1, 1, bn=bn, relu=relu)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,7 @@ import importlib.resources
 import os
 import warnings
 from collections.abc import Mapping
-from typing import Any, Union
+from typing import Any
 
 import torch
 
@@ -28,7 +28,7 @@ __all__ = [
     "load_weights_into",
 ]
 
-WeightsLike = Union[str, os.PathLike, Mapping[str, Any], None]
+WeightsLike = str | os.PathLike | Mapping[str, Any] | None
 
 # Packaged default weights (an LTNet.save checkpoint), looked up inside the installed package.
 DEFAULT_WEIGHTS_PACKAGE = "ltnet"
@@ -71,8 +71,7 @@ def _read(weights: str | os.PathLike | Mapping[str, Any], what: str) -> tuple[di
         source, where = weights, "the weights dict"
     else:
         raise TypeError(
-            f"{what}: weights must be a path, a state_dict / checkpoint dict or None, got "
-            f"{type(weights).__name__}"
+            f"{what}: weights must be a path, a state_dict / checkpoint dict or None, got {type(weights).__name__}"
         )
     try:
         state_dict, metadata = ckpt.read_checkpoint(source)

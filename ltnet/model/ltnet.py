@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 import os
 from types import ModuleType
-from typing import Any, Union
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -20,6 +20,7 @@ import torch.nn as nn
 from . import checkpoint as _ckpt
 from .aggregation import HourglassFusion
 from .backbone import UP_CHANNELS, FeatureUp, LTNetFeature, make_image_stem
+from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K, WARP_ROUNDINGS
 from .cost_volume import (
     VOLUME_CHANNELS,
     geometry_target_volumes,
@@ -28,7 +29,6 @@ from .cost_volume import (
     make_target_layers,
     make_volume_agg,
 )
-from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K, WARP_ROUNDINGS
 from .layers import UP_KERNEL, UP_PADDING, UP_STRIDE, BasicConv
 from .refinement import LeftRightRefinement, StereoDRNetRefinement
 from .upsampling import context_upsample, make_spx, make_spx_2, make_spx_4
@@ -64,9 +64,7 @@ def _check_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:
         raise ValueError(f"LTNet: left and right must share a floating dtype, got {left.dtype} and {right.dtype}")
     H, W = left.shape[-2:]
     if H % SIZE_MULTIPLE or W % SIZE_MULTIPLE:
-        raise ValueError(
-            f"LTNet: H and W must be multiples of {SIZE_MULTIPLE} (pad the images), got {H} x {W}"
-        )
+        raise ValueError(f"LTNet: H and W must be multiples of {SIZE_MULTIPLE} (pad the images), got {H} x {W}")
     if max_disp > W:
         raise ValueError(f"LTNet: max_disp ({max_disp}) must not exceed the image width ({W})")
 
@@ -256,7 +254,7 @@ class LTNet(nn.Module):
             ]
         return out
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> Union[torch.Tensor, list[torch.Tensor]]:
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor | list[torch.Tensor]:
         """Estimate the left view's disparity.
 
         Args:
@@ -326,7 +324,7 @@ class LTNet(nn.Module):
         max_disp: int = 192,
         warp_rounding: str = "floor",
         reference_ops: bool = False,
-    ) -> "LTNet":
+    ) -> LTNet:
         """Build an LTNet from a checkpoint of the published implementation (through
         :func:`ltnet.model.loading.load_model`); the model is returned in training mode, as a new
         module is.
@@ -365,12 +363,12 @@ class LTNet(nn.Module):
             "ltnet_version": getattr(ltnet, "__version__", "unknown"),
         }
 
-    def save(self, path: Union[str, os.PathLike]) -> None:
+    def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""
         _ckpt.write_checkpoint(path, self.state_dict(), self.metadata())
 
     @classmethod
-    def load(cls, path: Union[str, os.PathLike], reference_ops: bool = False) -> "LTNet":
+    def load(cls, path: str | os.PathLike, reference_ops: bool = False) -> LTNet:
         """Rebuild a model written by :meth:`save` (through :func:`ltnet.model.loading.load_model`,
         with the max_disp and warp rounding it was saved with), in training mode as a new module is.
 

@@ -32,7 +32,8 @@ Example:
 from __future__ import annotations
 
 import copy
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -151,7 +152,11 @@ def to_channels_last(
     for conv in _convolutions(model):
         spatial = conv.weight.dim() - 2
         memory_format = _MEMORY_FORMATS.get(conv.weight.dim())
-        if spatial in spatial_dims and memory_format is not None and min(conv.in_channels, conv.out_channels) >= min_channels:
+        if (
+            spatial in spatial_dims
+            and memory_format is not None
+            and min(conv.in_channels, conv.out_channels) >= min_channels
+        ):
             conv.to(memory_format=memory_format)
     return model
 

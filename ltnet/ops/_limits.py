@@ -173,9 +173,7 @@ def correlation_volumes_bytes(
     return outputs + _tasks(B * H) * (2 * C * W + 2 * W) * a
 
 
-def geometry_target_volume_bytes(
-    attn: torch.Tensor, target: torch.Tensor, side: str, row_buffers: bool = True
-) -> int:
+def geometry_target_volume_bytes(attn: torch.Tensor, target: torch.Tensor, side: str, row_buffers: bool = True) -> int:
     """B C D H W s (out) + copies of strided attn (B C D H W s) and target (B C H W s); no row buffers."""
     outputs = attn.numel() * attn.element_size()
     if outputs == 0:

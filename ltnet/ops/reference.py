@@ -156,9 +156,7 @@ def topk_soft_argmin(cost: torch.Tensor, k: int = 2) -> torch.Tensor:
     return (probs * index.to(cost.dtype)).sum(1, keepdim=True).to(out_dtype)
 
 
-def forward_warp(
-    disp: torch.Tensor, to: str, rounding: str = "nearest"
-) -> tuple[torch.Tensor, torch.Tensor]:
+def forward_warp(disp: torch.Tensor, to: str, rounding: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
     """Scatter a disparity map to the other view (largest disparity wins a collision).
 
     Args:

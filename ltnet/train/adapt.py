@@ -62,8 +62,17 @@ PARAMETER_SETS: dict[str, tuple[str, ...] | None] = {
     "all": None,
     # Everything after the feature extractor (MobileNetV2, its decoder and the image stems).
     "after_backbone": (
-        "conv", "desc", "corr_stem", "semantic", "agg", "hourglass_fusion",
-        "consis_refinement", "spx", "spx_2", "spx_4", "refinement",
+        "conv",
+        "desc",
+        "corr_stem",
+        "semantic",
+        "agg",
+        "hourglass_fusion",
+        "consis_refinement",
+        "spx",
+        "spx_2",
+        "spx_4",
+        "refinement",
     ),
     # The 1/4 left-right refinement, the superpixel upsampling and the full-resolution refinement.
     "after_cost": ("consis_refinement", "spx", "spx_2", "spx_4", "refinement"),
@@ -164,7 +173,9 @@ def _check_images(left: object, right: object) -> None:
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"{fn}: {name} must be (B, 3, H, W) RGB in [0, 1], got {tuple(image.shape)}")
         if not image.is_floating_point():
-            raise TypeError(f"{fn}: {name} must be a floating tensor in [0, 1] (divide uint8 by 255), got {image.dtype}")
+            raise TypeError(
+                f"{fn}: {name} must be a floating tensor in [0, 1] (divide uint8 by 255), got {image.dtype}"
+            )
         if image.shape[0] < 1 or min(image.shape[-2:]) < 2:
             raise ValueError(f"{fn}: {name} must hold at least one 2 x 2 image, got {tuple(image.shape)}")
         if not bool(torch.isfinite(image).all()):
@@ -216,8 +227,13 @@ def sgbm_anchors(left: torch.Tensor, right: torch.Tensor, start: torch.Tensor) -
     anchors = []
     for b in range(left.shape[0]):
         high = float(torch.quantile(start[b].float().flatten(), ANCHOR_RANGE_QUANTILE))
-        search = max(SGBM_RANGE_MULTIPLE, math.ceil(high * ANCHOR_RANGE_MARGIN / SGBM_RANGE_MULTIPLE) * SGBM_RANGE_MULTIPLE)
-        images = [(image[b].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy() for image in (left, right)]
+        search = max(
+            SGBM_RANGE_MULTIPLE, math.ceil(high * ANCHOR_RANGE_MARGIN / SGBM_RANGE_MULTIPLE) * SGBM_RANGE_MULTIPLE
+        )
+        images = [
+            (image[b].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+            for image in (left, right)
+        ]
         anchors.append(torch.from_numpy(sgbm_disparity(images[0], images[1], search)))
     return torch.stack(anchors)[:, None].to(left.device)
 
@@ -308,8 +324,11 @@ def adapt_to_pair(
         raise ValueError(f"{fn}: lr must be a finite number > 0, got {lr!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"{fn}: precision must be one of {PRECISIONS}, got {precision!r}")
-    if not (isinstance(weight_change_penalty, (int, float)) and math.isfinite(weight_change_penalty)
-            and weight_change_penalty >= 0):
+    if not (
+        isinstance(weight_change_penalty, (int, float))
+        and math.isfinite(weight_change_penalty)
+        and weight_change_penalty >= 0
+    ):
         raise ValueError(f"{fn}: weight_change_penalty must be a finite number >= 0, got {weight_change_penalty!r}")
     if not hasattr(model, "forward_views") or not hasattr(model, "max_disp"):
         raise TypeError(f"{fn}: model must be an LTNet (with forward_views and max_disp), got {type(model).__name__}")
@@ -344,6 +363,7 @@ def adapt_to_pair(
     record = AdaptationRecord(
         parameters=parameters, trainable=sum(p.numel() for p in trainable), precision=precision, lr=float(lr)
     )
+
     def autocast() -> contextlib.AbstractContextManager:
         if precision == "bf16":
             return torch.autocast(left.device.type, dtype=torch.bfloat16)
@@ -382,8 +402,12 @@ def adapt_to_pair(
         if step == 0 or not guard or value < best["check"]:
             # Without the guard the last weights win anyway: nothing to keep.
             keep = guard and step < steps
-            best.update(check=value, step=step, disp=disp.detach().clone(),
-                        weights=[p.detach().clone() for p in trainable] if keep else None)
+            best.update(
+                check=value,
+                step=step,
+                disp=disp.detach().clone(),
+                weights=[p.detach().clone() for p in trainable] if keep else None,
+            )
 
     for step in range(steps):
         step_start = time.perf_counter()
@@ -557,22 +581,42 @@ def adapt_to_folder(
     else:
         model = load_model(weights, max_disp=max_disp, what="adapt_to_folder")
         save_weights_atomically(model, start_file)
-    config = make_config(overrides={
-        "dataset": "folders", "data_root": str(left_dir), "steps": steps, "batch_size": batch_size, "crop": crop,
-        "max_disp": max_disp, "lr": lr, "val_every": val_every, "patience": patience, "precision": precision,
-        "out": str(out_path), "resume": "auto" if resume else None, "progress": progress, "seed": seed,
-        "checkpoint_every": val_every, "snapshot_every": 0, "log_every": min(10, val_every), "threads": threads,
-        "jitter": False,
-    })
+    config = make_config(
+        overrides={
+            "dataset": "folders",
+            "data_root": str(left_dir),
+            "steps": steps,
+            "batch_size": batch_size,
+            "crop": crop,
+            "max_disp": max_disp,
+            "lr": lr,
+            "val_every": val_every,
+            "patience": patience,
+            "precision": precision,
+            "out": str(out_path),
+            "resume": "auto" if resume else None,
+            "progress": progress,
+            "seed": seed,
+            "checkpoint_every": val_every,
+            "snapshot_every": 0,
+            "log_every": min(10, val_every),
+            "threads": threads,
+            "jitter": False,
+        }
+    )
     start = [p.detach().clone() for p in model.parameters()]
     objective = SelfSupervisedObjective(
-        max_disp, loss=default_loss_without_anchors(), precision=precision, start=start,
+        max_disp,
+        loss=default_loss_without_anchors(),
+        precision=precision,
+        start=start,
         weight_change_penalty=weight_change_penalty,
     )
     scorer = PhotometricScorer(objective)
     before = scorer(model, held_set, torch.device("cpu"))["photometric"]
-    trainer = Trainer(config, model=model, train_dataset=train_set, val_dataset=held_set, objective=objective,
-                      scorer=scorer)
+    trainer = Trainer(
+        config, model=model, train_dataset=train_set, val_dataset=held_set, objective=objective, scorer=scorer
+    )
     try:
         summary = trainer.fit()
     finally:
@@ -585,8 +629,12 @@ def adapt_to_folder(
     adapted.write_bytes(source.read_bytes())
     load_file(adapted, "adapt_to_folder")  # what was written loads
     summary.update(
-        held_out_before=before, held_out_after=min(before, after), kept_start=kept_start,
-        adapted_weights=str(adapted), train_pairs=len(train_index), held_out_pairs=len(held_index),
+        held_out_before=before,
+        held_out_after=min(before, after),
+        kept_start=kept_start,
+        adapted_weights=str(adapted),
+        train_pairs=len(train_index),
+        held_out_pairs=len(held_index),
         held_out_names=[pairs[i].name for i in held_index],
     )
     write_json(out_path / "adapt_summary.json", summary)

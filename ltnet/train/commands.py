@@ -64,8 +64,18 @@ _DEFAULT_IMAGENET = "default"
 # The datasets of ltnet.data.datasets.DATASETS, for the help text (that module imports torch;
 # tests check the two agree). The metrics tables likewise: ltnet.metrics.TABLE_COLUMNS.
 _DATASET_NAMES = (
-    "list", "synthetic", "sceneflow", "flyingthings3d", "driving", "monkaa", "usvinland", "spring", "kitti2012",
-    "kitti2015", "middlebury2014", "eth3d",
+    "list",
+    "synthetic",
+    "sceneflow",
+    "flyingthings3d",
+    "driving",
+    "monkaa",
+    "usvinland",
+    "spring",
+    "kitti2012",
+    "kitti2015",
+    "middlebury2014",
+    "eth3d",
 )
 _METRIC_TABLES = ("default", "spring")
 # The defaults of the options that set a TrainConfig / DistillConfig field, by field name.
@@ -161,10 +171,18 @@ def _schedule_help() -> str:
 def _add_data_options(parser: argparse.ArgumentParser, required: bool = False) -> None:
     data = parser.add_argument_group("data")
     data.add_argument("--dataset", metavar="NAME", required=required, help=", ".join(_DATASET_NAMES))
-    data.add_argument("--data-root", metavar="DIR", help="the dataset's folder (list files: what their paths are relative to)")
-    data.add_argument("--list", dest="list_file", metavar="FILE", help="list file of --dataset list: lines 'left right disparity'")
     data.add_argument(
-        "--dataset-arg", dest="dataset_args", action="append", type=_key_value, metavar="KEY=VALUE",
+        "--data-root", metavar="DIR", help="the dataset's folder (list files: what their paths are relative to)"
+    )
+    data.add_argument(
+        "--list", dest="list_file", metavar="FILE", help="list file of --dataset list: lines 'left right disparity'"
+    )
+    data.add_argument(
+        "--dataset-arg",
+        dest="dataset_args",
+        action="append",
+        type=_key_value,
+        metavar="KEY=VALUE",
         help="a dataset constructor argument, repeatable (e.g. split=train fold=2 png_scale=0.196)",
     )
 
@@ -174,32 +192,48 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML file of options (command-line options win)")
     _add_data_options(parser)
     data = parser.add_argument_group("augmentation")
-    data.add_argument("--crop", nargs=2, type=int, metavar=("H", "W"), help=f"training crop, multiples of {SIZE_MULTIPLE}")
+    data.add_argument(
+        "--crop", nargs=2, type=int, metavar=("H", "W"), help=f"training crop, multiples of {SIZE_MULTIPLE}"
+    )
     data.add_argument("--occlusion-prob", type=float, metavar="P", help="right-image occlusion patch probability")
     data.add_argument("--no-jitter", dest="jitter", action="store_false", help="no colour jitter")
-    data.add_argument("--synthetic-length", type=int, metavar="N", help="distinct synthetic scenes (omitted: one per training sample)")
+    data.add_argument(
+        "--synthetic-length", type=int, metavar="N", help="distinct synthetic scenes (omitted: one per training sample)"
+    )
 
     val = parser.add_argument_group("validation (best.pt = the best EPE)")
     val.add_argument("--val-dataset", metavar="NAME", help="validation dataset (omitted: --dataset)")
     val.add_argument("--val-data-root", metavar="DIR", help="its folder (omitted: --data-root)")
     val.add_argument("--val-list", metavar="FILE", help="its list file")
-    val.add_argument("--val-dataset-arg", dest="val_dataset_args", action="append", type=_key_value, metavar="KEY=VALUE",
-                     help="its constructor arguments (e.g. split=val)")
+    val.add_argument(
+        "--val-dataset-arg",
+        dest="val_dataset_args",
+        action="append",
+        type=_key_value,
+        metavar="KEY=VALUE",
+        help="its constructor arguments (e.g. split=val)",
+    )
     val.add_argument("--val-every", type=int, metavar="N", help="validate every N steps, 0: only at the end")
     val.add_argument("--val-limit", type=int, metavar="N", help="validate on the first N pairs")
-    val.add_argument("--patience", type=int, metavar="N",
-                     help="stop once N validations in a row did not beat the best (0: never)")
+    val.add_argument(
+        "--patience", type=int, metavar="N", help="stop once N validations in a row did not beat the best (0: never)"
+    )
 
     model = parser.add_argument_group("model")
     model.add_argument("--max-disp", type=int, metavar="D", help=f"disparity range, a multiple of {DISP_MULTIPLE}")
     model.add_argument(
-        "--init-imagenet", nargs="?", const=_DEFAULT_IMAGENET, metavar="PATH",
+        "--init-imagenet",
+        nargs="?",
+        const=_DEFAULT_IMAGENET,
+        metavar="PATH",
         help=f"initialise the backbone from torchvision's ImageNet {IMAGENET_WEIGHTS_FILE} (no PATH: "
         f"${IMAGENET_WEIGHTS_ENV} or torchvision's cache)",
     )
     model.add_argument("--init-weights", metavar="PATH", help="start from a checkpoint (ltnet's or a published one)")
     model.add_argument("--warp-rounding", choices=WARP_ROUNDINGS, help="LRR forward-warp rounding")
-    model.add_argument("--reference-ops", action="store_true", help="plain-torch operators instead of the native kernels")
+    model.add_argument(
+        "--reference-ops", action="store_true", help="plain-torch operators instead of the native kernels"
+    )
 
     opt = parser.add_argument_group(f"optimisation (Adam, betas {' / '.join(map(str, ADAM_BETAS))})")
     opt.add_argument("--steps", type=int, metavar="N", help="optimiser steps (wins over --epochs)")
@@ -207,51 +241,93 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     opt.add_argument("--batch-size", type=int, metavar="B", help="pairs per step and process")
     opt.add_argument("--lr", type=float, metavar="LR", help="initial learning rate")
     opt.add_argument("--schedule", choices=tuple(SCHEDULES), help=_schedule_help())
-    opt.add_argument("--milestones", nargs="+", type=float, metavar="EPOCH", help="epochs after which lr *= gamma (omitted: the preset's)")
+    opt.add_argument(
+        "--milestones",
+        nargs="+",
+        type=float,
+        metavar="EPOCH",
+        help="epochs after which lr *= gamma (omitted: the preset's)",
+    )
     opt.add_argument("--gamma", type=float, help="lr decay factor at each milestone (omitted: the preset's)")
     opt.add_argument("--warmup-steps", type=int, metavar="N", help="linear warm-up steps")
     opt.add_argument("--min-lr", type=float, metavar="LR", help="final lr of the cosine schedule")
-    opt.add_argument("--cycle-steps", type=int, metavar="N", help="restart the cosine schedule every N steps (0: no restarts)")
+    opt.add_argument(
+        "--cycle-steps", type=int, metavar="N", help="restart the cosine schedule every N steps (0: no restarts)"
+    )
     opt.add_argument("--weight-decay", type=float, metavar="W", help="Adam weight decay")
     opt.add_argument("--grad-clip", type=float, metavar="NORM", help="clip the gradient norm (omitted: no clipping)")
-    opt.add_argument("--ema-decay", type=float, metavar="DECAY",
-                     help="validate and write the exponential moving average of the weights (e.g. 0.999; 0: none)")
+    opt.add_argument(
+        "--ema-decay",
+        type=float,
+        metavar="DECAY",
+        help="validate and write the exponential moving average of the weights (e.g. 0.999; 0: none)",
+    )
 
     run = parser.add_argument_group("run")
     run.add_argument("--out", metavar="DIR", help="output folder")
     run.add_argument("--checkpoint-every", type=int, metavar="N", help="write OUT/last.pt every N steps")
-    run.add_argument("--snapshot-every", type=int, metavar="N", help="also write OUT/step_<N>.pt every N steps, 0: never")
+    run.add_argument(
+        "--snapshot-every", type=int, metavar="N", help="also write OUT/step_<N>.pt every N steps, 0: never"
+    )
     run.add_argument("--keep-snapshots", type=int, metavar="K", help="keep the newest K snapshots, 0: all")
     run.add_argument("--log-every", type=int, metavar="N", help="a row of OUT/log.csv every N steps")
     run.add_argument(
-        "--resume", nargs="?", const="auto", metavar="CKPT",
+        "--resume",
+        nargs="?",
+        const="auto",
+        metavar="CKPT",
         help="resume from CKPT, or without it from OUT/last.pt or the newest snapshot (fresh start if none)",
     )
     run.add_argument("--workers", type=int, metavar="N", help="DataLoader worker processes")
     run.add_argument("--threads", type=int, metavar="N", help="torch threads per process (omitted: torch's default)")
     run.add_argument("--seed", type=int, help="seed of initialisation, data order and augmentation")
     run.add_argument("--device", choices=DEVICES, help="auto: CUDA when available")
-    run.add_argument("--precision", choices=PRECISIONS,
-                     help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32")
-    run.add_argument("--no-channels-last", dest="channels_last", action="store_false",
-                     help="keep the convolutions channels-first (the plain path; the fast path is channels-last)")
+    run.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32",
+    )
+    run.add_argument(
+        "--no-channels-last",
+        dest="channels_last",
+        action="store_false",
+        help="keep the convolutions channels-first (the plain path; the fast path is channels-last)",
+    )
     run.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     run.add_argument("--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)")
 
 
 def _add_distill_options(parser: argparse.ArgumentParser, required: bool) -> None:
     group = parser.add_argument_group("distillation (stage 1: teacher labels, stage 2: ground truth)")
-    group.add_argument("--teacher-labels", metavar="DIR", required=required, help="folder of <sample name>.pfm teacher labels")
-    group.add_argument("--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)")
-    group.add_argument("--keep-water-labels", dest="exclude_water", action="store_false",
-                       help="supervise water pixels too (the paper removes them)")
-    group.add_argument("--label-png-scale", type=float, metavar="S", help="pixels per unit of PNG labels (omitted: by bit depth)")
+    group.add_argument(
+        "--teacher-labels", metavar="DIR", required=required, help="folder of <sample name>.pfm teacher labels"
+    )
+    group.add_argument(
+        "--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)"
+    )
+    group.add_argument(
+        "--keep-water-labels",
+        dest="exclude_water",
+        action="store_false",
+        help="supervise water pixels too (the paper removes them)",
+    )
+    group.add_argument(
+        "--label-png-scale", type=float, metavar="S", help="pixels per unit of PNG labels (omitted: by bit depth)"
+    )
     group.add_argument("--stage1-steps", type=int, metavar="N", help="stage 1 steps")
-    group.add_argument("--stage1-epochs", type=int, metavar="N",
-                       help=f"stage 1 epochs (omitted, and no --stage1-steps: {DistillConfig.PAPER_STAGE1_EPOCHS}, the paper's)")
+    group.add_argument(
+        "--stage1-epochs",
+        type=int,
+        metavar="N",
+        help=f"stage 1 epochs (omitted, and no --stage1-steps: {DistillConfig.PAPER_STAGE1_EPOCHS}, the paper's)",
+    )
     group.add_argument("--stage2-steps", type=int, metavar="N", help="stage 2 steps")
-    group.add_argument("--stage2-epochs", type=int, metavar="N",
-                       help=f"stage 2 epochs (omitted, and no --stage2-steps: {DistillConfig.PAPER_STAGE2_EPOCHS}, the paper's)")
+    group.add_argument(
+        "--stage2-epochs",
+        type=int,
+        metavar="N",
+        help=f"stage 2 epochs (omitted, and no --stage2-steps: {DistillConfig.PAPER_STAGE2_EPOCHS}, the paper's)",
+    )
     group.add_argument("--stage2-lr", type=float, metavar="LR", help="stage 2 learning rate")
 
 
@@ -311,7 +387,10 @@ best.pt (best validation EPE), log.csv, val.csv, config.json, summary.json"""
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet train``: train LTNet (one process, or each rank of ``torchrun``)."""
     parser = _new_parser(
-        subparsers, "train", reads_config=True, help="train LTNet on a dataset (CPU or GPU, one process or torchrun)",
+        subparsers,
+        "train",
+        reads_config=True,
+        help="train LTNet on a dataset (CPU or GPU, one process or torchrun)",
         description="Train LTNet with Adam on a dataset; resumable, DDP under torchrun (--batch-size is per process).",
         epilog=_TRAIN_EXAMPLES,
     )
@@ -329,11 +408,16 @@ def _print_summary(command: str, summary: dict[str, Any]) -> None:
         extra = ""
         if best:  # {<the scorer's name>: value, "step": N}
             name = next(key for key in best if key != "step")
-            extra = f"; best validation {name.upper()} {best[name]:.3f} at step {best['step']} ({summary['best_weights']})"
+            extra = (
+                f"; best validation {name.upper()} {best[name]:.3f} at step {best['step']} ({summary['best_weights']})"
+            )
         print(f"ltnet {command}: {summary['step']} steps in {summary['elapsed_s']:.1f} s; weights {weights}{extra}")
     else:
-        print(f"ltnet {command}: stopped at step {summary['step']} of {summary['total_steps']}; resume with --resume "
-              f"({summary['last_checkpoint']})", file=sys.stderr)
+        print(
+            f"ltnet {command}: stopped at step {summary['step']} of {summary['total_steps']}; resume with --resume "
+            f"({summary['last_checkpoint']})",
+            file=sys.stderr,
+        )
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -356,24 +440,39 @@ def run_train(args: argparse.Namespace) -> int:
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet evaluate``: metrics of a weights file on a dataset."""
     parser = _new_parser(
-        subparsers, "evaluate", reads_config=False, help="EPE, bad-1/2/3, D1 (Spring: 1px, D1, Abs) of weights on a dataset",
+        subparsers,
+        "evaluate",
+        reads_config=False,
+        help="EPE, bad-1/2/3, D1 (Spring: 1px, D1, Abs) of weights on a dataset",
         description="Evaluate weights (ltnet's final.pt / last.pt / best.pt, or a published checkpoint) on full\n"
         "frames: prints the metrics table; --json writes per-image and mean metrics.",
-        epilog="example:\n  ltnet evaluate --dataset list --list val.txt --data-root data --weights runs/mine/final.pt --max-disp 192",
+        epilog="example:\n  ltnet evaluate --dataset list --list val.txt --data-root data \\\n"
+        "      --weights runs/mine/final.pt --max-disp 192",
     )
     _add_data_options(parser, required=True)
     parser.add_argument("--weights", required=True, metavar="PATH", help="the checkpoint")
-    parser.add_argument("--max-disp", type=int, default=_CONFIG_DEFAULTS["max_disp"], metavar="D",
-                        help=f"disparity range, a multiple of {DISP_MULTIPLE}")
+    parser.add_argument(
+        "--max-disp",
+        type=int,
+        default=_CONFIG_DEFAULTS["max_disp"],
+        metavar="D",
+        help=f"disparity range, a multiple of {DISP_MULTIPLE}",
+    )
     parser.add_argument("--json", type=Path, metavar="PATH", help="write per-image and mean metrics as JSON")
     parser.add_argument("--per-image", action="store_true", help="a table row per pair")
-    parser.add_argument("--include-water", action="store_true", help="score water pixels too (they are excluded otherwise)")
+    parser.add_argument(
+        "--include-water", action="store_true", help="score water pixels too (they are excluded otherwise)"
+    )
     parser.add_argument("--all-disparities", action="store_true", help="score ground truth >= max-disp too")
     parser.add_argument("--metrics", choices=_METRIC_TABLES, help="table columns (omitted: by dataset)")
     parser.add_argument("--limit", type=int, metavar="N", help="the first N pairs only")
-    parser.add_argument("--workers", type=int, default=_CONFIG_DEFAULTS["workers"], metavar="N", help="DataLoader workers")
+    parser.add_argument(
+        "--workers", type=int, default=_CONFIG_DEFAULTS["workers"], metavar="N", help="DataLoader workers"
+    )
     parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")
-    parser.add_argument("--device", choices=DEVICES, default=_CONFIG_DEFAULTS["device"], help="auto: CUDA when available")
+    parser.add_argument(
+        "--device", choices=DEVICES, default=_CONFIG_DEFAULTS["device"], help="auto: CUDA when available"
+    )
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     parser.set_defaults(handler=run_evaluate)
     return parser
@@ -403,10 +502,19 @@ def _evaluate(args: argparse.Namespace, kwargs: dict[str, Any]):
     from .evaluate import evaluate
 
     return evaluate(
-        args.weights, args.dataset, data_root=args.data_root, list_file=args.list_file,
-        dataset_args=dict(args.dataset_args or []), max_disp=args.max_disp, device=args.device,
-        mask_max_disp=not args.all_disparities, exclude_water=not args.include_water, limit=args.limit,
-        workers=args.workers, progress=args.progress and sys.stderr.isatty(), **kwargs,
+        args.weights,
+        args.dataset,
+        data_root=args.data_root,
+        list_file=args.list_file,
+        dataset_args=dict(args.dataset_args or []),
+        max_disp=args.max_disp,
+        device=args.device,
+        mask_max_disp=not args.all_disparities,
+        exclude_water=not args.include_water,
+        limit=args.limit,
+        workers=args.workers,
+        progress=args.progress and sys.stderr.isatty(),
+        **kwargs,
     )
 
 
@@ -416,11 +524,15 @@ def _evaluate(args: argparse.Namespace, kwargs: dict[str, Any]):
 def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet distill``: the paper's two-stage distillation."""
     parser = _new_parser(
-        subparsers, "distill", reads_config=True, help="two-stage distillation: teacher labels, then ground truth at lr 1e-4",
+        subparsers,
+        "distill",
+        reads_config=True,
+        help="two-stage distillation: teacher labels, then ground truth at lr 1e-4",
         description="Stage 1 trains on dense teacher labels (water removed) into OUT/stage1; stage 2 fine-tunes\n"
         "its best (with validation) or final weights on the ground truth at --stage2-lr into OUT/stage2.\n"
         "All training options apply to both stages (stage 2 replaces lr, length and init).",
-        epilog="example:\n  ltnet teacher-labels --dataset list --list train.txt --data-root data --teacher sgbm --out labels\n"
+        epilog="example:\n  ltnet teacher-labels --dataset list --list train.txt --data-root data \\\n"
+        "      --teacher sgbm --out labels\n"
         "  ltnet distill --dataset list --list train.txt --data-root data --teacher-labels labels \\\n"
         "      --init-weights sceneflow.pt --crop 320 640 --stage1-epochs 300 --stage2-epochs 50 --out runs/distill",
     )
@@ -449,22 +561,34 @@ def run_distill(args: argparse.Namespace) -> int:
 def add_teacher_labels_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet teacher-labels``: write one teacher disparity per training image."""
     parser = _new_parser(
-        subparsers, "teacher-labels", reads_config=False, help="write teacher disparities (LTNet checkpoint, StereoSGBM or a Python function)",
+        subparsers,
+        "teacher-labels",
+        reads_config=False,
+        help="write teacher disparities (LTNet checkpoint, StereoSGBM or a Python function)",
         description="Write OUT/<sample name>.pfm for every pair of a dataset (inf = no label; water removed).\n"
         "--teacher: 'sgbm' (OpenCV StereoSGBM with a left-right check), an LTNet checkpoint file, or\n"
         "module:function taking (left, right) (H, W, 3) float32 RGB in [0, 1] and returning (H, W) disparity.",
-        epilog="example:\n  ltnet teacher-labels --dataset usvinland --data-root USVInland --teacher runs/big/final.pt --out labels",
+        epilog="example:\n  ltnet teacher-labels --dataset usvinland --data-root USVInland \\\n"
+        "      --teacher runs/big/final.pt --out labels",
     )
     _add_data_options(parser, required=True)
     parser.add_argument("--teacher", required=True, metavar="SPEC", help="sgbm | CHECKPOINT | module:function")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="the label folder")
-    parser.add_argument("--max-disp", type=int, default=_CONFIG_DEFAULTS["max_disp"], metavar="D", help="disparity range")
-    parser.add_argument("--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)")
+    parser.add_argument(
+        "--max-disp", type=int, default=_CONFIG_DEFAULTS["max_disp"], metavar="D", help="disparity range"
+    )
+    parser.add_argument(
+        "--water-masks", metavar="DIR", help="folder of <sample name>.png water masks (non-zero = water)"
+    )
     parser.add_argument("--keep-water-labels", dest="exclude_water", action="store_false", help="do not remove water")
     parser.add_argument("--overwrite", action="store_true", help="replace existing labels (they are skipped otherwise)")
     parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")
-    parser.add_argument("--device", choices=DEVICES, default=_CONFIG_DEFAULTS["device"],
-                        help="where an LTNet teacher runs (auto: CUDA when available)")
+    parser.add_argument(
+        "--device",
+        choices=DEVICES,
+        default=_CONFIG_DEFAULTS["device"],
+        help="where an LTNet teacher runs (auto: CUDA when available)",
+    )
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     parser.set_defaults(handler=run_teacher_labels)
     return parser
@@ -478,11 +602,18 @@ def run_teacher_labels(args: argparse.Namespace) -> int:
     from .distill import generate_teacher_labels, make_teacher
 
     _set_threads(args.threads)
-    dataset = build_dataset(args.dataset, **dataset_kwargs(args.dataset, args.data_root, args.list_file, dict(args.dataset_args or [])))
+    dataset = build_dataset(
+        args.dataset, **dataset_kwargs(args.dataset, args.data_root, args.list_file, dict(args.dataset_args or []))
+    )
     teacher = make_teacher(args.teacher, max_disp=args.max_disp, device=args.device)
     counts = generate_teacher_labels(
-        dataset, args.out, teacher, exclude_water=args.exclude_water, water_masks=args.water_masks,
-        overwrite=args.overwrite, progress=args.progress and sys.stderr.isatty(),
+        dataset,
+        args.out,
+        teacher,
+        exclude_water=args.exclude_water,
+        water_masks=args.water_masks,
+        overwrite=args.overwrite,
+        progress=args.progress and sys.stderr.isatty(),
     )
     print(f"ltnet teacher-labels: wrote {counts['written']} labels to {args.out} ({counts['skipped']} existed)")
     return EXIT_OK
@@ -494,19 +625,27 @@ def run_teacher_labels(args: argparse.Namespace) -> int:
 def add_cross_validate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet cross-validate``: k-fold training and evaluation (the paper's USVInland protocol)."""
     parser = _new_parser(
-        subparsers, "cross-validate", reads_config=True, help="k-fold cross-validation: train on k-1 folds, evaluate the held-out one, average",
+        subparsers,
+        "cross-validate",
+        reads_config=True,
+        help="k-fold cross-validation: train on k-1 folds, evaluate the held-out one, average",
         description="Split the dataset into --folds random folds (or use --fold-lists), train each fold into\n"
         "OUT/fold_<i> (with --teacher-labels: the two-stage distillation), evaluate on the held-out pairs,\n"
         "print one row per fold and the mean; OUT/cross_validation.json holds everything.",
-        epilog="example:\n  ltnet cross-validate --dataset usvinland --data-root USVInland --init-weights sceneflow.pt \\\n"
+        epilog="example:\n  ltnet cross-validate --dataset usvinland --data-root USVInland \\\n"
+        "      --init-weights sceneflow.pt \\\n"
         "      --crop 320 640 --schedule usvinland --batch-size 8 --folds 5 --out runs/usv_cv",
     )
     _add_training_options(parser)
     folds = parser.add_argument_group("folds")
     folds.add_argument("--folds", type=int, default=CROSS_VALIDATION_FOLDS, metavar="K", help="number of folds")
     folds.add_argument("--fold-seed", type=int, default=CROSS_VALIDATION_SEED, help="seed of the random split")
-    folds.add_argument("--fold-lists", nargs=2, metavar=("TRAIN", "VAL"),
-                       help="list-file patterns with {k} (1..K) instead of the random split, e.g. train_{k}.txt val_{k}.txt")
+    folds.add_argument(
+        "--fold-lists",
+        nargs=2,
+        metavar=("TRAIN", "VAL"),
+        help="list-file patterns with {k} (1..K) instead of the random split, e.g. train_{k}.txt val_{k}.txt",
+    )
     _add_distill_options(parser, required=False)
     parser.set_defaults(handler=run_cross_validate)
     return parser
@@ -517,13 +656,18 @@ def run_cross_validate(args: argparse.Namespace) -> int:
     from .evaluate import cross_validate
 
     file_distill = load_toml(args.config).get("distill", {}) if getattr(args, "config", None) else {}
-    wants_distill = bool(getattr(args, "teacher_labels", None) or (isinstance(file_distill, dict) and file_distill.get("teacher_labels")))
+    wants_distill = bool(
+        getattr(args, "teacher_labels", None) or (isinstance(file_distill, dict) and file_distill.get("teacher_labels"))
+    )
     config = config_from_args(args, require_length=not wants_distill)
     distill = _distill_config(args) if wants_distill else None
     if args.folds < 2:
         raise ValueError(f"--folds must be >= 2, got {args.folds}")
     result = cross_validate(
-        config, folds=args.folds, fold_seed=args.fold_seed, distill=distill,
+        config,
+        folds=args.folds,
+        fold_seed=args.fold_seed,
+        distill=distill,
         fold_lists=tuple(args.fold_lists) if getattr(args, "fold_lists", None) else None,
     )
     if _is_main():

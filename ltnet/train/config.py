@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP_ROUNDINGS
 
@@ -192,7 +193,7 @@ class TrainConfig:
         value = getattr(self, key)
         return SCHEDULES[self.schedule].get(key) if value is None else value
 
-    def replace(self, require_length: bool = True, **changes: Any) -> "TrainConfig":
+    def replace(self, require_length: bool = True, **changes: Any) -> TrainConfig:
         """A validated copy with some fields changed."""
         return make_config(None, {**self.to_dict(), **changes}, require_length)
 
@@ -201,7 +202,9 @@ class TrainConfig:
         out = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else (dict(value) if isinstance(value, dict) else value)
+            out[f.name] = (
+                list(value) if isinstance(value, tuple) else (dict(value) if isinstance(value, dict) else value)
+            )
         return out
 
     def validate(self, require_length: bool = True) -> None:
@@ -231,7 +234,16 @@ class TrainConfig:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"--precision must be one of {PRECISIONS}, got {self.precision!r}")
-        for name in ("steps", "epochs", "batch_size", "checkpoint_every", "log_every", "threads", "val_limit", "synthetic_length"):
+        for name in (
+            "steps",
+            "epochs",
+            "batch_size",
+            "checkpoint_every",
+            "log_every",
+            "threads",
+            "val_limit",
+            "synthetic_length",
+        ):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -299,7 +311,9 @@ class DistillConfig:
 
     def stage_length(self, stage: int) -> dict[str, int | None]:
         """``{"steps": ..., "epochs": ...}`` of stage 1 or 2 (the paper's epochs by default)."""
-        steps, epochs = (self.stage1_steps, self.stage1_epochs) if stage == 1 else (self.stage2_steps, self.stage2_epochs)
+        steps, epochs = (
+            (self.stage1_steps, self.stage1_epochs) if stage == 1 else (self.stage2_steps, self.stage2_epochs)
+        )
         if steps is None and epochs is None:
             epochs = self.PAPER_STAGE1_EPOCHS if stage == 1 else self.PAPER_STAGE2_EPOCHS
         return {"steps": steps, "epochs": None if steps is not None else epochs}
@@ -328,10 +342,40 @@ def _positive_multiple(name: str, value: Any, multiple: int) -> None:
 
 
 # Field converters: TOML and argparse give the right kinds mostly; these normalise the rest.
-_INT = {"val_every", "val_limit", "synthetic_length", "max_disp", "steps", "epochs", "batch_size",
-        "warmup_steps", "cycle_steps", "patience", "checkpoint_every", "snapshot_every", "keep_snapshots", "log_every", "workers", "threads", "seed",
-        "stage1_steps", "stage1_epochs", "stage2_steps", "stage2_epochs"}
-_FLOAT = {"occlusion_prob", "lr", "gamma", "min_lr", "weight_decay", "grad_clip", "ema_decay", "stage2_lr", "label_png_scale"}
+_INT = {
+    "val_every",
+    "val_limit",
+    "synthetic_length",
+    "max_disp",
+    "steps",
+    "epochs",
+    "batch_size",
+    "warmup_steps",
+    "cycle_steps",
+    "patience",
+    "checkpoint_every",
+    "snapshot_every",
+    "keep_snapshots",
+    "log_every",
+    "workers",
+    "threads",
+    "seed",
+    "stage1_steps",
+    "stage1_epochs",
+    "stage2_steps",
+    "stage2_epochs",
+}
+_FLOAT = {
+    "occlusion_prob",
+    "lr",
+    "gamma",
+    "min_lr",
+    "weight_decay",
+    "grad_clip",
+    "ema_decay",
+    "stage2_lr",
+    "label_png_scale",
+}
 _BOOL = {"jitter", "reference_ops", "progress", "tensorboard", "exclude_water", "channels_last"}
 _DICT = {"dataset_args", "val_dataset_args"}
 _ALIASES = {"list": "list_file", "val_list_file": "val_list"}
@@ -423,7 +467,9 @@ def make_config(
     return config
 
 
-def make_distill_config(toml: str | Path | Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None) -> DistillConfig:
+def make_distill_config(
+    toml: str | Path | Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None
+) -> DistillConfig:
     """Build and validate a :class:`DistillConfig` from a TOML file's ``[distill]`` table and options."""
     raw = dict(load_toml(toml) if isinstance(toml, (str, Path)) else (toml or {}))
     table = raw.get("distill", {})

@@ -9,8 +9,8 @@ interrupted one would have, with any number of DataLoader workers.
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping
-from typing import Any, Iterator
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -88,11 +88,17 @@ def build_train_dataset(config: TrainConfig, transform: Any = "default", world_s
             else:
                 length = SYNTHETIC_DEFAULT_LENGTH
         kwargs = {
-            "length": length, "seed": config.seed, "height": config.crop[0], "width": config.crop[1],
-            "max_disp": float(config.max_disp), **config.dataset_args,
+            "length": length,
+            "seed": config.seed,
+            "height": config.crop[0],
+            "width": config.crop[1],
+            "max_disp": float(config.max_disp),
+            **config.dataset_args,
         }
         return build_dataset("synthetic", transform=transform, **kwargs)
-    return build_dataset(name, transform=transform, **dataset_kwargs(name, config.data_root, config.list_file, config.dataset_args))
+    return build_dataset(
+        name, transform=transform, **dataset_kwargs(name, config.data_root, config.list_file, config.dataset_args)
+    )
 
 
 def build_val_dataset(config: TrainConfig) -> Dataset | None:
@@ -106,8 +112,12 @@ def build_val_dataset(config: TrainConfig) -> Dataset | None:
     args = config.val_dataset_args or ({} if config.val_dataset else config.dataset_args)
     if name.lower() == "synthetic":
         kwargs = {
-            "length": config.val_limit or SYNTHETIC_VAL_LENGTH, "seed": config.seed + SYNTHETIC_VAL_SEED_OFFSET,
-            "height": config.crop[0], "width": config.crop[1], "max_disp": float(config.max_disp), **args,
+            "length": config.val_limit or SYNTHETIC_VAL_LENGTH,
+            "seed": config.seed + SYNTHETIC_VAL_SEED_OFFSET,
+            "height": config.crop[0],
+            "width": config.crop[1],
+            "max_disp": float(config.max_disp),
+            **args,
         }
         return build_dataset("synthetic", transform=eval_transform(), **kwargs)
     root = config.val_data_root or config.data_root

@@ -239,7 +239,9 @@ def sgbm_disparity(
     return np.where(known, disp_left, np.float32(np.inf)).astype(np.float32)
 
 
-def make_teacher(spec: str, max_disp: int = 192, device: str = "auto") -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def make_teacher(
+    spec: str, max_disp: int = 192, device: str = "auto"
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """A teacher from its command-line spelling.
 
     Args:
@@ -329,7 +331,9 @@ def generate_teacher_labels(
         disp = disp.detach().cpu().numpy() if torch.is_tensor(disp) else np.asarray(disp)
         disp = np.squeeze(disp).astype(np.float32)
         if disp.shape != left.shape[:2]:
-            raise ValueError(f"teacher-labels: the teacher returned {disp.shape} for {sample['name']!r}, expected {left.shape[:2]}")
+            raise ValueError(
+                f"teacher-labels: the teacher returned {disp.shape} for {sample['name']!r}, expected {left.shape[:2]}"
+            )
         disp = np.where(np.isfinite(disp) & (disp >= 0), disp, np.float32(np.inf))
         if exclude_water:
             if "water" in sample:
@@ -377,8 +381,12 @@ def run_distillation(
     stage1 = config.replace(out=str(out / "stage1"), resume="auto", **distill.stage_length(1))
     if stage1_dataset is None:
         stage1_dataset = TeacherLabelDataset(
-            build_train_dataset(stage1, transform=None), distill.teacher_labels, transform=make_train_transform(stage1),
-            water_masks=distill.water_masks, exclude_water=distill.exclude_water, png_scale=distill.label_png_scale,
+            build_train_dataset(stage1, transform=None),
+            distill.teacher_labels,
+            transform=make_train_transform(stage1),
+            water_masks=distill.water_masks,
+            exclude_water=distill.exclude_water,
+            png_scale=distill.label_png_scale,
         )
     summary1 = Trainer(stage1, train_dataset=stage1_dataset).fit()
     if not summary1["completed"]:
@@ -386,7 +394,11 @@ def run_distillation(
     best = Path(stage1.out) / BEST_WEIGHTS
     start = best if summary1.get("best") and best.is_file() else Path(stage1.out) / FINAL_WEIGHTS
     stage2 = config.replace(
-        out=str(out / "stage2"), resume="auto", lr=distill.stage2_lr, init_weights=str(start), init_imagenet=None,
+        out=str(out / "stage2"),
+        resume="auto",
+        lr=distill.stage2_lr,
+        init_weights=str(start),
+        init_imagenet=None,
         **distill.stage_length(2),
     )
     summary2 = Trainer(stage2, train_dataset=stage2_dataset).fit()

@@ -35,12 +35,12 @@ class DistributedContext:
     owns_group: bool = False
 
     @classmethod
-    def from_env(cls, device_type: str) -> "DistributedContext":
+    def from_env(cls, device_type: str) -> DistributedContext:
         """Join the process group torchrun describes (gloo on CPU, nccl on CUDA), if any."""
         world_size = int(os.environ.get("WORLD_SIZE", "1"))
         if world_size <= 1:
             return cls()
-        rank, local_rank = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
+        local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         owns = False
         if not dist.is_initialized():
             backend = "nccl" if device_type == "cuda" else "gloo"
@@ -92,7 +92,7 @@ class DistributedContext:
 
 
 def device_type(name: str) -> str:
-    """"cuda" or "cpu" for ``--device`` ``name`` ("auto": CUDA when available)."""
+    """ "cuda" or "cpu" for ``--device`` ``name`` ("auto": CUDA when available)."""
     return "cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu"
 
 

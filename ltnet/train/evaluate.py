@@ -24,8 +24,8 @@ import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from ltnet.model.constants import pad_to_network
 from ltnet.metrics import TABLE_COLUMNS, MetricAccumulator, mean_metrics
+from ltnet.model.constants import pad_to_network
 
 from .config import CROSS_VALIDATION_FOLDS, CROSS_VALIDATION_SEED
 
@@ -42,8 +42,15 @@ __all__ = [
 
 # Column titles of the tables.
 COLUMN_TITLES = {
-    "epe": "EPE px", "bad1": ">1px %", "bad2": ">2px %", "bad3": ">3px %", "d1": "D1 %",
-    "1px": "1px %", "abs": "Abs px", "pixels": "pixels", "images": "pairs",
+    "epe": "EPE px",
+    "bad1": ">1px %",
+    "bad2": ">2px %",
+    "bad3": ">3px %",
+    "d1": "D1 %",
+    "1px": "1px %",
+    "abs": "Abs px",
+    "pixels": "pixels",
+    "images": "pairs",
 }
 
 
@@ -80,7 +87,11 @@ def format_table(rows: Sequence[tuple[str, Mapping[str, float]]], columns: Seque
         for column, width in zip(columns, widths):
             value = metrics.get(column, math.nan)
             if column in ("pixels", "images"):
-                cells.append(f"{int(value):>{width}d}" if isinstance(value, (int, float)) and math.isfinite(value) else f"{'-':>{width}}")
+                cells.append(
+                    f"{int(value):>{width}d}"
+                    if isinstance(value, (int, float)) and math.isfinite(value)
+                    else f"{'-':>{width}}"
+                )
             else:
                 decimals = 3 if column in ("epe", "abs") else 2
                 cells.append(f"{value:>{width}.{decimals}f}")
@@ -166,7 +177,7 @@ def evaluate_model(
     Raises:
         ValueError: the dataset has no ground truth.
     """
-    max_disp = int(max_disp if max_disp is not None else getattr(model, "max_disp"))
+    max_disp = int(max_disp if max_disp is not None else model.max_disp)
     device = torch.device(device) if device is not None else next(model.parameters()).device
     if limit is not None:
         dataset = Subset(dataset, range(min(limit, len(dataset))))
@@ -191,7 +202,10 @@ def evaluate_model(
 
 
 def build_eval_dataset(
-    dataset: str, data_root: str | None = None, list_file: str | None = None, dataset_args: Mapping[str, Any] | None = None
+    dataset: str,
+    data_root: str | None = None,
+    list_file: str | None = None,
+    dataset_args: Mapping[str, Any] | None = None,
 ) -> Dataset:
     """A dataset by name with the evaluation transform (full frames, ImageNet normalisation)."""
     from ltnet.data.datasets import build_dataset
@@ -199,7 +213,9 @@ def build_eval_dataset(
 
     from .data import dataset_kwargs
 
-    return build_dataset(dataset, transform=eval_transform(), **dataset_kwargs(dataset, data_root, list_file, dataset_args or {}))
+    return build_dataset(
+        dataset, transform=eval_transform(), **dataset_kwargs(dataset, data_root, list_file, dataset_args or {})
+    )
 
 
 def evaluate(
@@ -232,7 +248,9 @@ def evaluate(
     if dataset.lower() == "spring" and "columns" not in kwargs:
         kwargs["columns"] = TABLE_COLUMNS["spring"]
     result = evaluate_model(model, data, max_disp=max_disp, **kwargs)
-    result.info.update(weights=os.fspath(weights), dataset=dataset, data_root=data_root, list=list_file, pairs=len(data))
+    result.info.update(
+        weights=os.fspath(weights), dataset=dataset, data_root=data_root, list=list_file, pairs=len(data)
+    )
     return result
 
 
@@ -297,8 +315,8 @@ def cross_validate(
     """
     from ltnet.inference import load_model
 
-    from .distill import TeacherLabelDataset, run_distillation
     from .data import build_train_dataset, make_train_transform
+    from .distill import TeacherLabelDataset, run_distillation
     from .distributed import DistributedContext
     from .trainer import Trainer
 
@@ -324,9 +342,16 @@ def cross_validate(
         transform = make_train_transform(config)
         if distill is not None:
             weights = run_distillation(
-                fold_config, distill,
-                stage1_dataset=TeacherLabelDataset(base, distill.teacher_labels, transform=transform, water_masks=distill.water_masks,
-                                                   exclude_water=distill.exclude_water, png_scale=distill.label_png_scale),
+                fold_config,
+                distill,
+                stage1_dataset=TeacherLabelDataset(
+                    base,
+                    distill.teacher_labels,
+                    transform=transform,
+                    water_masks=distill.water_masks,
+                    exclude_water=distill.exclude_water,
+                    png_scale=distill.label_png_scale,
+                ),
                 stage2_dataset=_Transformed(base, transform),
             )["weights"]
         else:

@@ -50,7 +50,9 @@ _TARGETS = ("left_full", "left_low", "left_low", "left_low", "right_low", "right
 SMOOTH_L1_BETA = 1.0
 
 
-def smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, beta: float = SMOOTH_L1_BETA) -> torch.Tensor:
+def smooth_l1(
+    pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, beta: float = SMOOTH_L1_BETA
+) -> torch.Tensor:
     """Smooth-L1 loss averaged over the masked pixels.
 
     Args:
@@ -176,7 +178,9 @@ class LTNetLoss(nn.Module):
         self.weights = tuple(float(w) for w in weights)
         self.rounding = rounding
 
-    def _targets(self, batch: Mapping[str, Any], low_size: Sequence[int]) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    def _targets(
+        self, batch: Mapping[str, Any], low_size: Sequence[int]
+    ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """(disp (B, h, w), mask (B, h, w)) for the left view at full and low resolution and
         for the right view at low resolution."""
         if "disp" not in batch:
@@ -203,11 +207,11 @@ class LTNetLoss(nn.Module):
             "left_low": low("", lambda: left),
             "right_low": low("_right", right_full),
         }
-        return {
-            key: (d[:, 0], supervision_mask(d, v, self.max_disp)[:, 0]) for key, (d, v) in targets.items()
-        }
+        return {key: (d[:, 0], supervision_mask(d, v, self.max_disp)[:, 0]) for key, (d, v) in targets.items()}
 
-    def forward(self, outputs: Sequence[torch.Tensor], batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def forward(
+        self, outputs: Sequence[torch.Tensor], batch: Mapping[str, Any]
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         if len(outputs) != len(OUTPUT_NAMES):
             raise ValueError(
                 f"LTNetLoss: expected the {len(OUTPUT_NAMES)} train-mode outputs {OUTPUT_NAMES}, got {len(outputs)} "

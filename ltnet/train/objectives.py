@@ -49,7 +49,16 @@ from .losses import OUTPUT_NAMES, LTNetLoss
 __all__ = ["Objective", "SupervisedObjective", "SelfSupervisedObjective", "SUPERVISION_KEYS", "model_device"]
 
 # Batch entries LTNetLoss reads (moved to the device); the rest stays on the CPU.
-SUPERVISION_KEYS = ("disp", "valid", "disp_low", "valid_low", "disp_right", "valid_right", "disp_right_low", "valid_right_low")
+SUPERVISION_KEYS = (
+    "disp",
+    "valid",
+    "disp_low",
+    "valid_low",
+    "disp_right",
+    "valid_right",
+    "disp_right_low",
+    "valid_right_low",
+)
 
 
 def model_device(model: nn.Module) -> torch.device:
@@ -100,7 +109,7 @@ class SupervisedObjective(Objective):
         self.precision = precision
 
     @classmethod
-    def from_config(cls, config: TrainConfig) -> "SupervisedObjective":
+    def from_config(cls, config: TrainConfig) -> SupervisedObjective:
         """The objective of a :class:`~ltnet.train.config.TrainConfig` (max_disp, warp rounding, precision)."""
         return cls(config.max_disp, rounding=config.warp_rounding, precision=config.precision)
 
@@ -155,14 +164,18 @@ class SelfSupervisedObjective(Objective):
         if precision not in PRECISIONS:
             raise ValueError(f"SelfSupervisedObjective: precision must be one of {PRECISIONS}, got {precision!r}")
         if not weight_change_penalty >= 0:
-            raise ValueError(f"SelfSupervisedObjective: weight_change_penalty must be >= 0, got {weight_change_penalty}")
+            raise ValueError(
+                f"SelfSupervisedObjective: weight_change_penalty must be >= 0, got {weight_change_penalty}"
+            )
         self.max_disp = max_disp
         self.loss = loss if loss is not None else SelfSupervisedLoss()
         self.precision = precision
         self.start = start
         self.weight_change_penalty = float(weight_change_penalty)
 
-    def disparities(self, model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def disparities(
+        self, model: nn.Module, left: torch.Tensor, right: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(left, right) disparities (B, 1, H, W), float32, of [0, 1] images of any size."""
         import torch.nn.functional as F
 

@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -222,7 +222,9 @@ def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         return torch.clamp((1 - numerator / denominator) / 2, 0.0, 1.0)
 
 
-def photometric_error(target: torch.Tensor, reconstruction: torch.Tensor, alpha: float = PHOTOMETRIC_ALPHA) -> torch.Tensor:
+def photometric_error(
+    target: torch.Tensor, reconstruction: torch.Tensor, alpha: float = PHOTOMETRIC_ALPHA
+) -> torch.Tensor:
     """Per-pixel appearance error: alpha (1 - SSIM) / 2 + (1 - alpha) |target - reconstruction|.
 
     Args:
@@ -241,7 +243,8 @@ def photometric_error(target: torch.Tensor, reconstruction: torch.Tensor, alpha:
     _check_image(fn, "reconstruction", reconstruction)
     if reconstruction.shape != target.shape:
         raise ValueError(
-            f"{fn}: reconstruction must have the shape of target {tuple(target.shape)}, got {tuple(reconstruction.shape)}"
+            f"{fn}: reconstruction must have the shape of target {tuple(target.shape)}, "
+            f"got {tuple(reconstruction.shape)}"
         )
     if not 0.0 <= alpha <= 1.0:
         raise ValueError(f"{fn}: alpha must be in [0, 1], got {alpha}")

@@ -149,15 +149,23 @@ class RunLog:
 
         self.writer = self._tensorboard() if tensorboard and self.is_main else None
         self.bar = tqdm(
-            total=total, initial=initial, desc=desc, unit="step", dynamic_ncols=True,
-            mininterval=PROGRESS_INTERVAL_S, disable=not (progress and self.is_main), file=sys.stderr,
+            total=total,
+            initial=initial,
+            desc=desc,
+            unit="step",
+            dynamic_ncols=True,
+            mininterval=PROGRESS_INTERVAL_S,
+            disable=not (progress and self.is_main),
+            file=sys.stderr,
         )
 
     def _tensorboard(self) -> Any:
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
-            warnings.warn("--tensorboard: the tensorboard package is not installed; logging to log.csv only", stacklevel=3)
+            warnings.warn(
+                "--tensorboard: the tensorboard package is not installed; logging to log.csv only", stacklevel=3
+            )
             return None
         return SummaryWriter(str(self.out / "tensorboard"))
 

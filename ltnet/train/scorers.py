@@ -83,7 +83,7 @@ class DisparityScorer(Scorer):
         self.limit = limit
 
     @classmethod
-    def from_config(cls, config: TrainConfig) -> "DisparityScorer":
+    def from_config(cls, config: TrainConfig) -> DisparityScorer:
         """The scorer of a :class:`~ltnet.train.config.TrainConfig` (max_disp, val_limit)."""
         return cls(config.max_disp, limit=config.val_limit)
 
@@ -126,5 +126,8 @@ class PhotometricScorer(Scorer):
             mask = loss.view_mask(left, right, disp, rebuilt, inside, "left", disp_right)
             errors.append(float(masked_mean(photometric_error(left, rebuilt, loss.alpha), mask)))
             kept.append(float(mask.float().mean()))
-        return {"photometric": sum(errors) / max(len(errors), 1), "kept": sum(kept) / max(len(kept), 1),
-                "pairs": len(errors)}
+        return {
+            "photometric": sum(errors) / max(len(errors), 1),
+            "kept": sum(kept) / max(len(kept), 1),
+            "pairs": len(errors),
+        }

@@ -21,10 +21,10 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -87,10 +87,12 @@ class _StopRequest:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print(f"\nltnet train: signal {signum}: saving a checkpoint after this step (again to stop now)", file=sys.stderr)
+        print(
+            f"\nltnet train: signal {signum}: saving a checkpoint after this step (again to stop now)", file=sys.stderr
+        )
 
     @contextmanager
-    def installed(self) -> Iterator["_StopRequest"]:
+    def installed(self) -> Iterator[_StopRequest]:
         if threading.current_thread() is not threading.main_thread():
             yield self  # signals can only be handled in the main thread
             return
@@ -151,7 +153,9 @@ class Trainer:
         self.config = config
         self.objective = objective if objective is not None else SupervisedObjective.from_config(config)
         self.scorer = scorer if scorer is not None else DisparityScorer.from_config(config)
-        _check_interface(self.objective, "objective", _OBJECTIVE_ATTRIBUTES, "objective(model, batch) -> (loss, components)")
+        _check_interface(
+            self.objective, "objective", _OBJECTIVE_ATTRIBUTES, "objective(model, batch) -> (loss, components)"
+        )
         _check_interface(self.scorer, "scorer", _SCORER_ATTRIBUTES, "scorer(model, dataset, device) -> dict")
         if config.threads is not None:
             torch.set_num_threads(config.threads)
@@ -182,7 +186,9 @@ class Trainer:
             self.model.parameters(), lr=config.lr, betas=ADAM_BETAS, weight_decay=config.weight_decay
         )
 
-        dataset = train_dataset if train_dataset is not None else build_train_dataset(config, world_size=self.dist.world_size)
+        dataset = (
+            train_dataset if train_dataset is not None else build_train_dataset(config, world_size=self.dist.world_size)
+        )
         self.train_dataset = dataset
         self.sampler = EpochSampler(dataset, self.dist.world_size, self.dist.rank, config.seed)
         self.steps_per_epoch = len(self.sampler) // config.batch_size
@@ -191,7 +197,9 @@ class Trainer:
                 f"the training set has {len(dataset)} pairs, fewer than one batch ({config.batch_size} per process x "
                 f"{self.dist.world_size} processes)"
             )
-        self.total_steps = config.steps if config.steps is not None else config.schedule_value("epochs") * self.steps_per_epoch
+        self.total_steps = (
+            config.steps if config.steps is not None else config.schedule_value("epochs") * self.steps_per_epoch
+        )
         self.loader = DataLoader(
             ItemSeededDataset(dataset, config.seed),
             batch_size=config.batch_size,
@@ -229,8 +237,15 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         """The full training state (what ``last.pt`` holds: :func:`~ltnet.train.checkpoints.training_state`)."""
         return ckpt.training_state(
-            self.model, self.optimizer, self.scheduler, step=self.step, elapsed_s=self.elapsed_s, best=self.best,
-            world_size=self.dist.world_size, config=self.config, average=self.average,
+            self.model,
+            self.optimizer,
+            self.scheduler,
+            step=self.step,
+            elapsed_s=self.elapsed_s,
+            best=self.best,
+            world_size=self.dist.world_size,
+            config=self.config,
+            average=self.average,
         )
 
     @property
@@ -352,7 +367,12 @@ class Trainer:
                     f"{self.step + 1}); lower --lr or check the data"
                 )
         self.scheduler.step()
-        return {"loss": loss.detach(), **parts, "grad_norm": norm.detach(), "skipped": norm.new_tensor(0.0 if finite else 1.0)}
+        return {
+            "loss": loss.detach(),
+            **parts,
+            "grad_norm": norm.detach(),
+            "skipped": norm.new_tensor(0.0 if finite else 1.0),
+        }
 
     def _after_step(self, epoch: int, lr: float, stop: _StopRequest, window: StepWindow) -> bool:
         """The periodic actions after a step: log row, stop agreement, checkpoint, snapshot,
@@ -396,12 +416,19 @@ class Trainer:
         row: dict[str, Any] = {k: float(v) for k, v in zip(keys, values)}
         row["skipped"] = row.get("skipped", 0.0) * steps
         row.update(
-            step=self.step, epoch=epoch, lr=lr,
+            step=self.step,
+            epoch=epoch,
+            lr=lr,
             pairs_per_s=steps * self.config.batch_size * self.dist.world_size / max(seconds, 1e-9),
-            s_per_step=seconds / steps, elapsed_s=self.elapsed_s,
+            s_per_step=seconds / steps,
+            elapsed_s=self.elapsed_s,
         )
         progress = self.objective.progress
-        postfix = {"loss": f"{row['loss']:.3f}", **{k: f"{row[k]:.2f}" for k in progress}, "pairs_s": f"{row['pairs_per_s']:.2f}"}
+        postfix = {
+            "loss": f"{row['loss']:.3f}",
+            **{k: f"{row[k]:.2f}" for k in progress},
+            "pairs_s": f"{row['pairs_per_s']:.2f}",
+        }
         others = [k for k in self.objective.components if k not in progress]
         self.run_log.train_row(row, postfix, ("loss", *progress, "lr", "pairs_per_s", *others))
         self._last_row = row
