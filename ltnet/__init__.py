@@ -6,6 +6,7 @@ The front door::
     matcher = ltnet.StereoMatcher()                  # the shipped default weights
     disparity = matcher.compute(left, right)         # (H, W) float32, pixels of the left view
     ltnet.predict_folder("lefts/", "rights/", "out/", matcher, outputs=("png", "npy"))
+    ltnet.adapt_to_folder("lefts/", "rights/", "runs/rig")   # fine-tune on them, no ground truth
 
 Names are imported on first use (``import ltnet`` alone does not import torch, so the command
 line starts quickly). ``import ltnet`` does check that the native kernels were built against the
@@ -43,6 +44,9 @@ _EXPORTS = {
     "NoDefaultWeightsWarning": "ltnet.model.loading",
     "PreliminaryWeightsWarning": "ltnet.model.loading",
     "optimize_for_inference": "ltnet.model.optimize",
+    # self-supervised adaptation to the user's camera (no ground truth)
+    "adapt_to_folder": "ltnet.train.adapt",
+    "adapt_to_pair": "ltnet.train.adapt",
     # results
     "disparity_metrics": "ltnet.metrics",
     "colorize_disparity": "ltnet.visualize",

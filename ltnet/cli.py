@@ -119,6 +119,20 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         help="bf16 runs under CPU autocast (default: %(default)s)",
     )
     model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
+    model.add_argument(
+        "--adapt",
+        dest="adapt_steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="test-time adaptation: N self-supervised steps on each pair before predicting it "
+        "(slow: each step costs about two forward passes; see docs/adaptation.md) (default: %(default)s)",
+    )
+    model.add_argument(
+        "--adapt-carry",
+        action="store_true",
+        help="with --adapt, for a sequence: start each pair from the weights the previous pair ended with",
+    )
 
     out = parser.add_argument_group("outputs")
     out.add_argument(
@@ -163,6 +177,10 @@ def _check_predict_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name} must be > 0, got {value}")
     if _needs_calibration(args) and args.calib is None and args.focal is None and not args.demo:
         raise ValueError("--save-depth and --ply need a calibration: --calib FILE or --focal PX --baseline M")
+    if args.adapt_steps < 0:
+        raise ValueError(f"--adapt must be >= 0, got {args.adapt_steps}")
+    if args.adapt_carry and not args.adapt_steps:
+        raise ValueError("--adapt-carry needs --adapt N (N > 0)")
     depth = args.save_depth
     if depth not in (None, _DERIVED) and depth.suffix.lower() not in DEPTH_SUFFIXES:
         raise ValueError(f"--save-depth must end in {' or '.join(DEPTH_SUFFIXES)}, got {depth}")
@@ -225,7 +243,14 @@ def _make_matcher(args: argparse.Namespace):
 
     return _report_weight_warnings(
         args,
-        lambda: StereoMatcher(args.weights, max_disp=args.max_disp, precision=args.precision, threads=args.threads),
+        lambda: StereoMatcher(
+            args.weights,
+            max_disp=args.max_disp,
+            precision=args.precision,
+            threads=args.threads,
+            adapt_steps=args.adapt_steps,
+            adapt_carry=args.adapt_carry,
+        ),
     )
 
 
@@ -451,6 +476,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], argparse.ArgumentParser
     _train_command("add_distill_parser"),
     _train_command("add_teacher_labels_parser"),
     _train_command("add_cross_validate_parser"),
+    _train_command("add_adapt_parser"),
 ]
 
 

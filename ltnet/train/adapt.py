@@ -27,10 +27,14 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
+import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -39,6 +43,7 @@ import torch.nn.functional as F
 
 from ltnet.model.constants import COST_SCALE, IMAGENET_MEAN, IMAGENET_STD, PRECISIONS, pad_to_network
 
+from .config import AdaptConfig
 from .photometric import SelfSupervisedLoss, masked_mean, photometric_error, reconstruct
 
 __all__ = [
@@ -53,6 +58,9 @@ __all__ = [
     "adapt_to_pair",
     "prepare_pair",
     "sgbm_anchors",
+    "adapt_to_folder",
+    "START_WEIGHTS",
+    "ADAPTED_WEIGHTS",
 ]
 
 # Which LTNet modules adapt, by name (the state_dict prefixes). Frozen modules before the first
@@ -86,6 +94,10 @@ DEFAULT_PRECISION = "bf16"
 DEFAULT_PARAMETERS = "all"
 # Weight of the SGBM anchors in the default loss (smooth-L1 per anchored pixel).
 DEFAULT_ANCHOR_WEIGHT = 0.1
+# Weight of the pull of the pixels the photometric term drops (occluded, outside the other view)
+# towards the background fill of their row: the one choice of bench.adapt's table that lowered
+# EPE and bad-3 on both pairs (docs/adaptation.md).
+DEFAULT_FILL_WEIGHT = 0.01
 # anchor="sgbm": SGBM's search range is this quantile of the starting prediction times the
 # margin, rounded up to SGBM's multiple.
 SGBM_ANCHOR = "sgbm"
@@ -101,7 +113,7 @@ _RANGE_SLACK = 1e-3
 
 def default_loss() -> SelfSupervisedLoss:
     """The loss :func:`adapt_to_pair` uses when none is given (chosen by ``bench.adapt``)."""
-    return SelfSupervisedLoss(anchors=DEFAULT_ANCHOR_WEIGHT)
+    return SelfSupervisedLoss(anchors=DEFAULT_ANCHOR_WEIGHT, fill=DEFAULT_FILL_WEIGHT)
 
 
 @dataclass
@@ -450,17 +462,13 @@ def adapt_to_pair(
 
 # ---------------------------------------------------------------------- a folder of pairs
 
-# Offline adaptation defaults (``ltnet adapt``): a quarter of the pairs held out (at least one),
-# validated every 25 steps, stopped after 4 validations without a better held-out error.
-FOLDER_STEPS = 300
-FOLDER_HELD_OUT = 0.25
-FOLDER_VAL_EVERY = 25
-FOLDER_PATIENCE = 4
-FOLDER_CROP = (256, 512)
-# The L2 pull towards the starting weights: small, a guard against drifting on few pairs.
-FOLDER_WEIGHT_CHANGE_PENALTY = 1e-3
+# What an adaptation run writes in its folder, beside the trainer's files.
 START_WEIGHTS = "start.pt"
 ADAPTED_WEIGHTS = "adapted.pt"
+ADAPT_SUMMARY = "adapt_summary.json"
+# The run's options, read back on resume to refuse a run resumed with other weights or pairs.
+ADAPT_OPTIONS = "adapt_options.json"
+_FOLDER = AdaptConfig()
 
 
 def _split(count: int, held_out: float, seed: int) -> tuple[list[int], list[int]]:
@@ -472,12 +480,13 @@ def _split(count: int, held_out: float, seed: int) -> tuple[list[int], list[int]
     return sorted(order[held:]), sorted(order[:held])
 
 
-def _crop_for(pairs, crop: tuple[int, int], max_disp: int) -> tuple[int, int]:
-    """The training crop: ``crop`` shrunk to the smallest image (multiples of 32, >= max_disp wide)."""
+def _crop_for(first_left: str, crop: tuple[int, int], max_disp: int) -> tuple[int, int]:
+    """The training crop: ``crop`` shrunk to the first pair's image (multiples of 32, at least
+    max_disp wide). Every pair must be at least that large (the crop says which is not)."""
     from ltnet.data.formats import read_image
     from ltnet.model.constants import SIZE_MULTIPLE
 
-    height, width = read_image(pairs[0].left).shape[:2]
+    height, width = read_image(first_left).shape[:2]
     h = min(crop[0], height // SIZE_MULTIPLE * SIZE_MULTIPLE)
     w = min(crop[1], width // SIZE_MULTIPLE * SIZE_MULTIPLE)
     if h < SIZE_MULTIPLE or w < max(SIZE_MULTIPLE, max_disp):
@@ -488,70 +497,89 @@ def _crop_for(pairs, crop: tuple[int, int], max_disp: int) -> tuple[int, int]:
     return h, w
 
 
+def _weights_label(weights: Any) -> str | None:
+    """How the starting weights were named, for the resume check (None: the shipped weights)."""
+    if weights is None:
+        return None
+    if isinstance(weights, (str, os.PathLike)):
+        return str(Path(weights).resolve())
+    return f"<{type(weights).__name__}>"
+
+
+def _check_resumed_options(path: Path, options: dict[str, Any]) -> None:
+    """A run folder holds one adaptation: resuming it with other weights or pairs is refused."""
+    recorded = json.loads(path.read_text())
+    changed = [key for key in ("weights", "left_dir", "right_dir", "max_disp") if recorded.get(key) != options[key]]
+    if changed:
+        details = "; ".join(f"{key}: {recorded.get(key)!r} in the run, {options[key]!r} now" for key in changed)
+        raise ValueError(
+            f"adapt_to_folder: {path.parent} holds an adaptation of other inputs ({details}); "
+            "pass the same ones to resume, or another out folder (or resume=False / --restart to start it over)"
+        )
+
+
 def adapt_to_folder(
-    left_dir: str,
-    right_dir: str,
-    out: str,
+    left_dir: str | os.PathLike,
+    right_dir: str | os.PathLike,
+    out: str | os.PathLike,
     *,
     weights: Any = None,
-    steps: int = FOLDER_STEPS,
-    lr: float = DEFAULT_LR,
-    batch_size: int = 1,
-    crop: tuple[int, int] = FOLDER_CROP,
-    max_disp: int = 192,
-    held_out: float = FOLDER_HELD_OUT,
-    val_every: int = FOLDER_VAL_EVERY,
-    patience: int = FOLDER_PATIENCE,
-    weight_change_penalty: float = FOLDER_WEIGHT_CHANGE_PENALTY,
-    precision: str = DEFAULT_PRECISION,
+    steps: int = _FOLDER.steps,
+    lr: float = _FOLDER.lr,
+    batch_size: int = _FOLDER.batch_size,
+    crop: tuple[int, int] = _FOLDER.crop,
+    max_disp: int = _FOLDER.max_disp,
+    held_out: float = _FOLDER.held_out,
+    val_every: int = _FOLDER.val_every,
+    patience: int = _FOLDER.patience,
+    weight_change_penalty: float = _FOLDER.weight_change_penalty,
+    precision: str = _FOLDER.precision,
+    seed: int = _FOLDER.seed,
     resume: bool = True,
     progress: bool = True,
     threads: int | None = None,
-    seed: int = 0,
 ) -> dict[str, Any]:
     """Self-supervised fine-tuning on a folder of unlabelled rectified pairs (``ltnet adapt``).
 
     The pairs (``left_dir/x.png`` with ``right_dir/x.png``, :func:`ltnet.io.pairs.pair_folders`)
     are split into a training part and a held-out part (``held_out``, at least one pair). The
-    trainer (:class:`~ltnet.train.trainer.Trainer`: checkpoints, ``--resume``, logs, progress,
+    trainer (:class:`~ltnet.train.trainer.Trainer`: checkpoints, resume, logs, progress,
     signals) minimises :class:`~ltnet.train.objectives.SelfSupervisedObjective` on random crops
     of the training pairs, the network in eval mode, and scores the held-out pairs with
     :class:`~ltnet.train.scorers.PhotometricScorer` every ``val_every`` steps, keeping the best
-    weights and stopping after ``patience`` validations without a better one.
+    weights and stopping after ``patience`` scores without a better one.
 
     The guard rail: the starting weights are scored on the held-out pairs first; if no
     adaptation step beats them, ``adapted.pt`` is the starting weights and the summary says so.
 
     Writes in ``out``: ``start.pt`` (the starting weights), ``adapted.pt`` (the weights to use:
     an ``LTNet.save`` file for ``ltnet predict --weights`` and ``StereoMatcher(weights=...)``),
-    the trainer's ``last.pt``, ``best.pt``, ``log.csv``, ``val.csv``, ``summary.json``.
+    ``adapt_summary.json``, ``adapt_options.json`` and the trainer's ``last.pt``, ``best.pt``,
+    ``log.csv``, ``val.csv``, ``summary.json``.
 
     Args:
         left_dir, right_dir: the two folders of the pairs.
         out: the run folder.
         weights: the starting weights (see :func:`ltnet.model.load_model`). Default: the shipped ones.
-        steps: the most Adam steps. Default: 300.
-        lr: Adam's learning rate. Default: :data:`DEFAULT_LR`.
-        batch_size: pairs per step. Default: 1.
-        crop: (h, w) training crop, shrunk to the images when they are smaller. Default: 256 x 512.
-        max_disp: the network's disparity range, a multiple of 32. Default: 192.
-        held_out: the fraction of pairs held out. Default: 0.25.
-        val_every: validate every N steps. Default: 25.
-        patience: stop after N validations without a better held-out error (0: never). Default: 4.
-        weight_change_penalty: lambda of the L2 pull towards the starting weights. Default: 1e-3.
-        precision: "fp32" or "bf16". Default: "bf16".
-        resume: continue a run found in ``out``. Default: True.
+        steps, lr, batch_size, crop, max_disp, held_out, val_every, patience,
+            weight_change_penalty, precision, seed: see :class:`~ltnet.train.config.AdaptConfig`,
+            which holds their defaults.
+        resume: continue the run found in ``out`` (it must be of the same weights and folders);
+            False starts it over. Default: True.
         progress: show the progress bar. Default: True.
         threads: torch threads (None: torch's default).
-        seed: the split, the crops and the order.
 
     Returns:
         the summary: the trainer's (steps, best, ...) and ``held_out_before`` / ``held_out_after``
         (the held-out photometric error of the starting and the adapted weights),
         ``kept_start`` (True when adaptation did not beat the start), ``adapted_weights``.
-    """
-    from pathlib import Path
 
+    Raises:
+        ValueError: an option out of range, fewer than two pairs, images too small for the
+            range, or ``out`` holding the run of other inputs.
+        OSError: a folder or an image that cannot be read.
+    """
+    # The trainer and the data code are imported here: adapt_to_pair (StereoMatcher) needs neither.
     from ltnet.data.datasets import StereoDataset, StereoPair
     from ltnet.data.transforms import RandomCrop
     from ltnet.io.pairs import pair_folders
@@ -565,22 +593,48 @@ def adapt_to_folder(
     from .scorers import PhotometricScorer
     from .trainer import Trainer
 
+    options = AdaptConfig(
+        steps=steps,
+        lr=lr,
+        batch_size=batch_size,
+        crop=tuple(crop),
+        max_disp=max_disp,
+        held_out=held_out,
+        val_every=val_every,
+        patience=patience,
+        weight_change_penalty=weight_change_penalty,
+        precision=precision,
+        seed=seed,
+    )
+    options.validate()
     if threads is not None:
         torch.set_num_threads(threads)
     pairs = pair_folders(left_dir, right_dir)
     train_index, held_index = _split(len(pairs), held_out, seed)
-    crop = _crop_for(pairs, tuple(crop), max_disp)
+    crop = _crop_for(pairs[0].left, options.crop, max_disp)
     stereo = [StereoPair(left=p.left, right=p.right, name=p.name) for p in pairs]
     train_set = StereoDataset([stereo[i] for i in train_index], transform=RandomCrop(crop))
     held_set = StereoDataset([stereo[i] for i in held_index])
+
     out_path = Path(out)
     out_path.mkdir(parents=True, exist_ok=True)
-    start_file = out_path / START_WEIGHTS
-    if resume and start_file.is_file():
+    inputs = {
+        "weights": _weights_label(weights),
+        "left_dir": str(Path(left_dir).resolve()),
+        "right_dir": str(Path(right_dir).resolve()),
+        "max_disp": max_disp,
+    }
+    options_file, start_file = out_path / ADAPT_OPTIONS, out_path / START_WEIGHTS
+    resuming = resume and start_file.is_file()
+    if resuming and options_file.is_file():
+        _check_resumed_options(options_file, inputs)
+    if resuming:
         model = load_model(str(start_file), max_disp=max_disp, what="adapt_to_folder")
     else:
         model = load_model(weights, max_disp=max_disp, what="adapt_to_folder")
         save_weights_atomically(model, start_file)
+    write_json(options_file, {**inputs, **dataclasses.asdict(options)})
+
     config = make_config(
         overrides={
             "dataset": "folders",
@@ -637,7 +691,7 @@ def adapt_to_folder(
         held_out_pairs=len(held_index),
         held_out_names=[pairs[i].name for i in held_index],
     )
-    write_json(out_path / "adapt_summary.json", summary)
+    write_json(out_path / ADAPT_SUMMARY, summary)
     return summary
 
 

@@ -1,5 +1,5 @@
 """Command-line parsers and handlers: ``ltnet train``, ``evaluate``, ``distill``,
-``teacher-labels``, ``cross-validate``.
+``teacher-labels``, ``cross-validate``, ``adapt``.
 
 Each ``add_<name>_parser(subparsers)`` adds its subcommand and sets ``handler=`` the function
 that runs it (``handler(args) -> exit code``), as :mod:`ltnet.cli` expects. Handlers only turn
@@ -34,6 +34,7 @@ from .config import (
     CROSS_VALIDATION_SEED,
     DEVICES,
     SCHEDULES,
+    AdaptConfig,
     DistillConfig,
     TrainConfig,
     load_toml,
@@ -48,11 +49,13 @@ __all__ = [
     "add_distill_parser",
     "add_teacher_labels_parser",
     "add_cross_validate_parser",
+    "add_adapt_parser",
     "run_train",
     "run_evaluate",
     "run_distill",
     "run_teacher_labels",
     "run_cross_validate",
+    "run_adapt",
     "config_from_args",
     "resolve_imagenet_weights",
 ]
@@ -672,4 +675,128 @@ def run_cross_validate(args: argparse.Namespace) -> int:
     )
     if _is_main():
         print(result.table())
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------- adapt
+
+_ADAPT_DEFAULTS = AdaptConfig()
+_ADAPT_EXAMPLES = """examples:
+  ltnet adapt rig/left rig/right --out runs/my_rig
+  ltnet adapt rig/left rig/right --out runs/my_rig --steps 600 --max-disp 128
+  ltnet predict rig/left rig/right -o depth --weights runs/my_rig/adapted.pt
+
+files in OUT: adapted.pt (the weights to use), start.pt (the starting weights), adapt_summary.json
+(held-out photometric error before and after), adapt_options.json, and the trainer's last.pt
+(resumable state), best.pt, log.csv, val.csv, summary.json"""
+
+
+def add_adapt_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """``ltnet adapt``: self-supervised fine-tuning on a folder of unlabelled pairs."""
+    parser = _new_parser(
+        subparsers,
+        "adapt",
+        reads_config=False,
+        help="fine-tune on your own unlabelled pairs (self-supervised: no ground truth)",
+        description="Adapt LTNet to a camera without ground truth: Adam on the photometric reconstruction of each\n"
+        "view from the other (SSIM + L1, occlusions and static pixels masked, edge-aware smoothness,\n"
+        "left-right consistency), BatchNorm statistics frozen. A part of the pairs is held out: the\n"
+        "weights with the lowest held-out photometric error are kept, and the starting weights when\n"
+        "no step beats them. A run found in OUT is resumed.",
+        epilog=_ADAPT_EXAMPLES,
+    )
+    parser.add_argument("left_dir", metavar="LEFT_DIR", help="folder of left images")
+    parser.add_argument("right_dir", metavar="RIGHT_DIR", help="folder of right images, the same names")
+    parser.add_argument("--out", required=True, type=Path, metavar="RUN", help="the run folder")
+    parser.add_argument(
+        "--weights", metavar="FILE", help="starting weights: an LTNet checkpoint (omitted: the shipped weights)"
+    )
+    d = _ADAPT_DEFAULTS
+    parser.add_argument("--steps", type=int, default=d.steps, metavar="N", help="the most Adam steps")
+    parser.add_argument("--lr", type=float, default=d.lr, help="Adam's learning rate")
+    parser.add_argument("--batch-size", type=int, default=d.batch_size, metavar="B", help="pairs per step")
+    parser.add_argument(
+        "--crop",
+        nargs=2,
+        type=int,
+        default=d.crop,
+        metavar=("H", "W"),
+        help=f"training crop, multiples of {SIZE_MULTIPLE} (shrunk to the images)",
+    )
+    parser.add_argument(
+        "--max-disp", type=int, default=d.max_disp, metavar="D", help=f"disparity range, a multiple of {DISP_MULTIPLE}"
+    )
+    parser.add_argument(
+        "--held-out", type=float, default=d.held_out, metavar="F", help="fraction of the pairs held out (>= 1 pair)"
+    )
+    parser.add_argument(
+        "--val-every", type=int, default=d.val_every, metavar="N", help="score the held-out pairs every N steps"
+    )
+    parser.add_argument(
+        "--patience",
+        type=int,
+        default=d.patience,
+        metavar="N",
+        help="stop after N scores without a better one (0: never)",
+    )
+    parser.add_argument(
+        "--weight-change-penalty",
+        type=float,
+        default=d.weight_change_penalty,
+        metavar="W",
+        help="weight of the L2 pull towards the starting weights",
+    )
+    parser.add_argument("--precision", choices=PRECISIONS, default=d.precision, help="autocast precision")
+    parser.add_argument("--seed", type=int, default=d.seed, help="the split, the crops and their order")
+    parser.add_argument("--restart", action="store_true", help="start over a run found in OUT instead of resuming it")
+    parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    parser.set_defaults(handler=run_adapt)
+    return parser
+
+
+def run_adapt(args: argparse.Namespace) -> int:
+    """Handler of ``ltnet adapt``."""
+    from .adapt import adapt_to_folder
+
+    if args.weights is not None and not Path(args.weights).is_file():
+        raise FileNotFoundError(f"--weights: no such file: {args.weights}")
+    summary = adapt_to_folder(
+        args.left_dir,
+        args.right_dir,
+        args.out,
+        weights=args.weights,
+        steps=args.steps,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        crop=tuple(args.crop),
+        max_disp=args.max_disp,
+        held_out=args.held_out,
+        val_every=args.val_every,
+        patience=args.patience,
+        weight_change_penalty=args.weight_change_penalty,
+        precision=args.precision,
+        seed=args.seed,
+        resume=not args.restart,
+        progress=args.progress and sys.stderr.isatty(),
+        threads=args.threads,
+    )
+    if not summary["completed"]:
+        print(
+            f"ltnet adapt: stopped at step {summary['step']} of {summary['total_steps']}; run the same command "
+            f"again to resume ({summary['last_checkpoint']})",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    before, after = summary["held_out_before"], summary["held_out_after"]
+    verdict = (
+        "no step beat the starting weights: adapted.pt is the start"
+        if summary["kept_start"]
+        else f"best at step {summary['best']['step']}"
+    )
+    print(
+        f"ltnet adapt: {summary['step']} steps on {summary['train_pairs']} pairs in {summary['elapsed_s']:.1f} s; "
+        f"held-out photometric error {before:.4f} -> {after:.4f} ({summary['held_out_pairs']} pairs, {verdict}); "
+        f"weights {summary['adapted_weights']}"
+    )
     return EXIT_OK

@@ -40,6 +40,7 @@ from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP
 __all__ = [
     "TrainConfig",
     "DistillConfig",
+    "AdaptConfig",
     "SCHEDULES",
     "ADAM_BETAS",
     "DEVICES",
@@ -334,6 +335,58 @@ class DistillConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if not self.stage2_lr > 0:
             raise ValueError(f"--stage2-lr must be > 0, got {self.stage2_lr}")
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """The options of ``ltnet adapt`` (:func:`ltnet.train.adapt.adapt_to_folder`): self-supervised
+    fine-tuning on a folder of unlabelled pairs. Their one home (the CLI's defaults and the
+    function's come from here).
+
+    Attributes:
+        steps: the most Adam steps.
+        lr: Adam's learning rate (the network in eval mode: BatchNorm statistics stay).
+        batch_size: pairs per step.
+        crop: (h, w) training crop, shrunk to the images when they are smaller.
+        max_disp: the network's disparity range.
+        held_out: the fraction of the pairs held out to choose the weights (at least one pair).
+        val_every: score the held-out pairs every N steps.
+        patience: stop after N scores in a row without a better one (0: never).
+        weight_change_penalty: weight of the L2 pull towards the starting weights.
+        precision: "fp32" or "bf16" autocast.
+        seed: the split, the crops and their order.
+    """
+
+    steps: int = 300
+    lr: float = 5e-5
+    batch_size: int = 1
+    crop: tuple[int, int] = (256, 512)
+    max_disp: int = 192
+    held_out: float = 0.25
+    val_every: int = 25
+    patience: int = 4
+    weight_change_penalty: float = 1e-3
+    precision: str = "bf16"
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raise ValueError naming the option that is out of range."""
+        for name in ("steps", "batch_size", "val_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.patience < 0:
+            raise ValueError(f"--patience must be >= 0, got {self.patience}")
+        if not self.lr > 0:
+            raise ValueError(f"--lr must be > 0, got {self.lr}")
+        if not 0 < self.held_out < 1:
+            raise ValueError(f"--held-out must be in (0, 1), got {self.held_out}")
+        if not self.weight_change_penalty >= 0:
+            raise ValueError(f"--weight-change-penalty must be >= 0, got {self.weight_change_penalty}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        _positive_multiple("max-disp", self.max_disp, DISP_MULTIPLE)
+        for value in self.crop:
+            _positive_multiple("crop", value, SIZE_MULTIPLE)
 
 
 def _positive_multiple(name: str, value: Any, multiple: int) -> None:

@@ -1,0 +1,227 @@
+"""Offline self-supervised adaptation on a folder of pairs (ltnet.train.adapt.adapt_to_folder,
+``ltnet adapt``), the test-time adaptation of StereoMatcher (adapt_steps) and ``ltnet predict --adapt``,
+on a small random LTNet and tiny PNG pairs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from ltnet.cli import main
+from ltnet.inference import StereoMatcher
+from ltnet.model import LTNet
+from ltnet.model.checkpoint import load_file
+from ltnet.train.adapt import ADAPTED_WEIGHTS, START_WEIGHTS, adapt_to_folder
+from ltnet.train.objectives import SelfSupervisedObjective
+from ltnet.train.scorers import PhotometricScorer
+
+MAX_DISP = 32
+HEIGHT, WIDTH = 64, 96
+TRUE_DISP = 4
+FAST = dict(steps=4, val_every=2, crop=(64, 96), max_disp=MAX_DISP, progress=False, threads=1)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth random scene at a constant disparity, uint8 RGB: right(x) = left(x + TRUE_DISP)."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.random((HEIGHT // 4, (WIDTH + TRUE_DISP) // 4 + 1, 3)).astype(np.float32)
+    scene = cv2.resize(coarse, ((coarse.shape[1]) * 4, HEIGHT), interpolation=cv2.INTER_LINEAR)
+    scene = (scene * 255).round().astype(np.uint8)
+    return scene[:, :WIDTH].copy(), scene[:, TRUE_DISP : TRUE_DISP + WIDTH].copy()
+
+
+def _write_pairs(root: Path, count: int) -> tuple[Path, Path]:
+    left_dir, right_dir = root / "left", root / "right"
+    left_dir.mkdir(parents=True)
+    right_dir.mkdir(parents=True)
+    for i in range(count):
+        left, right = _scene(i)
+        cv2.imwrite(str(left_dir / f"{i:03d}.png"), left[..., ::-1])
+        cv2.imwrite(str(right_dir / f"{i:03d}.png"), right[..., ::-1])
+    return left_dir, right_dir
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "random.pt"
+    LTNet(max_disp=MAX_DISP).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory) -> tuple[Path, Path]:
+    return _write_pairs(tmp_path_factory.mktemp("pairs"), 4)
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    return LTNet.load(path).state_dict()
+
+
+def _same_state(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+class TestFolderRun:
+    def test_writes_the_run_and_weights_the_matcher_loads(self, tmp_path, folders, weights):
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, **FAST)
+        run = tmp_path / "run"
+        for name in (START_WEIGHTS, ADAPTED_WEIGHTS, "last.pt", "log.csv", "val.csv", "adapt_summary.json"):
+            assert (run / name).is_file(), name
+        assert summary["completed"] and summary["step"] == 4
+        assert (summary["train_pairs"], summary["held_out_pairs"]) == (3, 1)
+        assert summary["held_out_after"] <= summary["held_out_before"]
+        assert json.loads((run / "adapt_summary.json").read_text())["kept_start"] == summary["kept_start"]
+        # start.pt holds the weights it started from, bit for bit
+        assert _same_state(_state(run / START_WEIGHTS), _state(weights))
+        matcher = StereoMatcher(run / ADAPTED_WEIGHTS, max_disp=MAX_DISP)
+        disparity = matcher.compute(*_scene(9))
+        assert disparity.shape == (HEIGHT, WIDTH) and np.isfinite(disparity).all()
+
+    def test_the_guard_rail_keeps_the_start_when_adaptation_makes_it_worse(self, tmp_path, folders, weights):
+        # lr 1 wrecks the weights in one Adam step: no held-out score can beat the start.
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=1.0, patience=0, **FAST)
+        assert summary["kept_start"]
+        assert summary["held_out_after"] == summary["held_out_before"]
+        assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(weights))
+
+    def test_adapted_weights_are_the_best_held_out_ones(self, tmp_path, folders, weights):
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)
+        if summary["kept_start"]:
+            pytest.skip("no step beat the start on this tiny run (checked by the guard-rail test)")
+        assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(tmp_path / "run" / "best.pt"))
+        # best.pt's held-out score, recomputed, is the summary's
+        objective = SelfSupervisedObjective(MAX_DISP, precision="bf16")
+        held = _held_out_dataset(folders, summary["held_out_names"])
+        rescored = PhotometricScorer(objective)(LTNet.load(tmp_path / "run" / "best.pt").eval(), held, "cpu")
+        assert rescored["photometric"] == pytest.approx(summary["held_out_after"], rel=1e-3)
+
+    def test_a_second_call_resumes_the_run(self, tmp_path, folders, weights):
+        options = {**FAST, "steps": 2}
+        adapt_to_folder(*folders, tmp_path / "run", weights=weights, **options)
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, "steps": 4})
+        assert summary["resumed_from"] is not None and summary["step"] == 4
+        rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
+        assert [int(r.split(",")[0]) for r in rows[1:]] == sorted({int(r.split(",")[0]) for r in rows[1:]})
+
+    def test_resuming_with_other_weights_is_refused(self, tmp_path, folders, weights):
+        adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, "steps": 2})
+        other = tmp_path / "other.pt"
+        torch.manual_seed(1)
+        LTNet(max_disp=MAX_DISP).save(other)
+        with pytest.raises(ValueError, match="holds an adaptation of other inputs.*weights"):
+            adapt_to_folder(*folders, tmp_path / "run", weights=other, **FAST)
+        # resume=False starts it over from the new weights
+        adapt_to_folder(*folders, tmp_path / "run", weights=other, resume=False, **{**FAST, "steps": 2})
+        assert _same_state(_state(tmp_path / "run" / START_WEIGHTS), _state(other))
+
+
+def _held_out_dataset(folders, names):
+    from ltnet.data.datasets import StereoDataset, StereoPair
+
+    left_dir, right_dir = folders
+    return StereoDataset(
+        [StereoPair(left=str(left_dir / f"{n}.png"), right=str(right_dir / f"{n}.png"), name=n) for n in names]
+    )
+
+
+class TestFolderRunInput:
+    def test_one_pair_is_too_few(self, tmp_path, weights):
+        folders = _write_pairs(tmp_path, 1)
+        with pytest.raises(ValueError, match="at least 2 pairs"):
+            adapt_to_folder(*folders, tmp_path / "run", weights=weights, **FAST)
+
+    def test_an_empty_folder(self, tmp_path, weights):
+        (tmp_path / "l").mkdir()
+        (tmp_path / "r").mkdir()
+        with pytest.raises(ValueError, match="no"):
+            adapt_to_folder(tmp_path / "l", tmp_path / "r", tmp_path / "run", weights=weights, **FAST)
+
+    @pytest.mark.parametrize(
+        "option, value, named",
+        [
+            ("held_out", 1.0, "--held-out"),
+            ("steps", 0, "--steps"),
+            ("lr", -1.0, "--lr"),
+            ("max_disp", 40, "--max-disp"),
+            ("crop", (64, 100), "--crop"),
+            ("precision", "fp16", "--precision"),
+        ],
+    )
+    def test_options_out_of_range_name_themselves(self, tmp_path, folders, weights, option, value, named):
+        with pytest.raises(ValueError, match=named):
+            adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, option: value})
+        assert not (tmp_path / "run").exists()  # refused before anything was written
+
+    def test_images_too_small_for_the_range(self, tmp_path, folders, weights):
+        with pytest.raises(ValueError, match="too small"):
+            adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, "max_disp": 128})
+
+
+class TestAdaptCommand:
+    def test_adapt_then_predict_with_the_adapted_weights(self, tmp_path, folders, weights, capsys):
+        run = tmp_path / "run"
+        argv = ["adapt", *map(str, folders), "--out", str(run), "--weights", str(weights), "--steps", "2"]
+        argv += ["--val-every", "2", "--crop", "64", "96", "--max-disp", str(MAX_DISP), "--threads", "1"]
+        assert main(argv) == 0
+        printed = capsys.readouterr().out
+        assert "held-out photometric error" in printed and str(run / ADAPTED_WEIGHTS) in printed
+        out = tmp_path / "pred"
+        argv = ["predict", *map(str, folders), "-o", str(out), "--weights", str(run / ADAPTED_WEIGHTS)]
+        assert main([*argv, "--max-disp", str(MAX_DISP)]) == 0
+        assert len(list(out.glob("*.png"))) == 4
+
+    def test_a_missing_weights_file_is_a_usage_error(self, tmp_path, folders, capsys):
+        argv = ["adapt", *map(str, folders), "--out", str(tmp_path / "run"), "--weights", str(tmp_path / "no.pt")]
+        assert main(argv) == 2
+        assert "--weights: no such file" in capsys.readouterr().err
+
+
+class TestMatcherAdaptation:
+    def test_adapted_compute_leaves_the_model_and_matches_adapt_to_pair(self, weights):
+        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, precision="bf16")
+        before = {k: v.clone() for k, v in matcher.model.state_dict().items()}
+        left, right = _scene(7)
+        disparity = matcher.compute(left, right)
+        assert disparity.shape == (HEIGHT, WIDTH) and disparity.dtype == np.float32
+        assert _same_state(before, matcher.model.state_dict())
+        assert len(matcher.last_adaptation.steps) == 2
+        # the same steps through the library function give the same disparity
+        from ltnet.train.adapt import adapt_to_pair
+
+        def tensor(rgb):
+            return torch.from_numpy(rgb.astype(np.float32) / 255).permute(2, 0, 1)[None]
+
+        expected = adapt_to_pair(matcher.model, tensor(left), tensor(right), steps=2, precision="bf16").disp
+        np.testing.assert_allclose(disparity, expected[0, 0].float().numpy(), atol=1e-3)
+
+    def test_carry_starts_the_next_pair_from_the_adapted_weights(self, weights):
+        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, adapt_carry=True, precision="bf16")
+        matcher.compute(*_scene(7))
+        carried = matcher._adapted
+        assert carried is not None and carried is not matcher.model
+        matcher.reset()
+        assert matcher._adapted is None
+
+    @pytest.mark.parametrize("steps", [-1, 1.5, True])
+    def test_bad_adapt_steps(self, weights, steps):
+        with pytest.raises(ValueError, match="adapt_steps"):
+            StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=steps)
+
+    def test_predict_rejects_adapt_carry_without_adapt(self, tmp_path, folders, capsys):
+        argv = ["predict", *map(str, folders), "-o", str(tmp_path / "o"), "--adapt-carry"]
+        assert main(argv) == 2
+        assert "--adapt-carry needs --adapt" in capsys.readouterr().err
