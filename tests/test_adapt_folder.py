@@ -198,7 +198,7 @@ class TestMatcherAdaptation:
         disparity = matcher.compute(left, right)
         assert disparity.shape == (HEIGHT, WIDTH) and disparity.dtype == np.float32
         assert _same_state(before, matcher.model.state_dict())
-        assert len(matcher.last_adaptation.steps) == 2
+        assert len(matcher.last_adaptation.loss) == 2 and len(matcher.last_adaptation.check) == 3
         # the same steps through the library function give the same disparity
         from ltnet.train.adapt import adapt_to_pair
 
@@ -225,3 +225,34 @@ class TestMatcherAdaptation:
         argv = ["predict", *map(str, folders), "-o", str(tmp_path / "o"), "--adapt-carry"]
         assert main(argv) == 2
         assert "--adapt-carry needs --adapt" in capsys.readouterr().err
+
+
+class _ConstantDisparity(torch.nn.Module):
+    """A stand-in network whose two views see one constant disparity everywhere."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.value = value
+        self.unused = torch.nn.Parameter(torch.zeros(()))
+
+    def forward_views(self, left, right):
+        b, _, h, w = left.shape
+        return {
+            "disp": torch.full((b, 1, h, w), self.value),
+            "disp_right_low": torch.full((b, 1, h // 4, w // 4), self.value),
+        }
+
+
+class TestPhotometricScorer:
+    def test_the_true_disparity_scores_best_and_explains_the_pair(self, tmp_path):
+        folders = _write_pairs(tmp_path, 2)
+        names = ["000", "001"]
+        held = _held_out_dataset(folders, names)
+        scorer = PhotometricScorer(SelfSupervisedObjective(MAX_DISP))
+        scores = {d: scorer(_ConstantDisparity(d), held, "cpu") for d in (0.0, 2.0, float(TRUE_DISP), 6.0)}
+        # right(x) = left(x + 4) exactly: at d = 4 the rebuilt left is the left (up to 8-bit rounding)
+        assert scores[float(TRUE_DISP)]["photometric"] < 0.01
+        assert min(scores[d]["photometric"] for d in (0.0, 2.0, 6.0)) > 5 * scores[float(TRUE_DISP)]["photometric"]
+        assert scores[float(TRUE_DISP)]["pairs"] == 2
+        # the pixels whose match leaves the image (x < d) are not scored
+        assert scores[float(TRUE_DISP)]["kept"] <= 1 - TRUE_DISP / WIDTH + 1e-6
