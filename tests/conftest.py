@@ -53,6 +53,15 @@ def tol(request) -> dict:
     return TOLERANCES[torch.float64]
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for every test of a module (``pytestmark = pytest.mark.usefixtures("one_thread")``)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture
 def restore_num_threads():
     """Puts torch's intra-op thread count back after a test that changes it."""

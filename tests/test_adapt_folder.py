@@ -15,7 +15,6 @@ import torch
 from ltnet.cli import main
 from ltnet.inference import StereoMatcher
 from ltnet.model import LTNet
-from ltnet.model.checkpoint import load_file
 from ltnet.train.adapt import ADAPTED_WEIGHTS, START_WEIGHTS, adapt_to_folder
 from ltnet.train.objectives import SelfSupervisedObjective
 from ltnet.train.scorers import PhotometricScorer
@@ -26,12 +25,8 @@ TRUE_DISP = 4
 FAST = dict(steps=4, val_every=2, crop=(64, 96), max_disp=MAX_DISP, progress=False, threads=1)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+# Small cases: one thread runs them faster than two (conftest.one_thread).
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _scene(seed: int) -> tuple[np.ndarray, np.ndarray]:

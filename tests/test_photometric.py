@@ -32,12 +32,8 @@ from ltnet.train.photometric import (
 TRUE_DISP = 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+# Small cases: one thread runs them faster than two (conftest.one_thread).
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def shifted_pair(height: int = 24, width: int = 48, disp: int = TRUE_DISP, seed: int = 0):
