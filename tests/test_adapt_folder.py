@@ -251,3 +251,10 @@ class TestPhotometricScorer:
         assert scores[float(TRUE_DISP)]["pairs"] == 2
         # the pixels whose match leaves the image (x < d) are not scored
         assert scores[float(TRUE_DISP)]["kept"] <= 1 - TRUE_DISP / WIDTH + 1e-6
+
+
+def test_a_pair_of_two_sizes_is_refused_naming_it(tmp_path, weights):
+    left_dir, right_dir = _write_pairs(tmp_path, 3)
+    cv2.imwrite(str(right_dir / "001.png"), np.zeros((HEIGHT, WIDTH - 8, 3), np.uint8))
+    with pytest.raises(ValueError, match="001.png"):
+        adapt_to_folder(left_dir, right_dir, tmp_path / "run", weights=weights, **FAST)
