@@ -50,7 +50,10 @@ _FILE_OPTIONS = {
     "save_png16": "png16",
     "save_depth": "depth",
     "ply": "ply",
+    "save_confidence": "confidence",
 }
+# --save-confidence writes the confidence as a PNG and, beside it, as .npy.
+_COMPANIONS = {"confidence": ("confidence_npy", ".npy")}
 # ``ltnet export``: the network input size when none is given (VGA, a common robot camera).
 EXPORT_HEIGHT, EXPORT_WIDTH = 480, 640
 
@@ -146,6 +149,13 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     for dest, kind in _FILE_OPTIONS.items():
         out.add_argument(_option(dest), **optional_path, help=OUTPUT_KINDS[kind].description)
     out.add_argument("--ply-ascii", action="store_true", help="PLY as text (default: binary little-endian)")
+    out.add_argument(
+        "--min-confidence",
+        type=float,
+        metavar="C",
+        help="pixels of confidence below C (0-1) are invalid in every output: NaN in npy / pfm / depth, 0 in "
+        "the 16-bit PNG, black in the colour PNG, no point in the PLY (default: every pixel valid)",
+    )
 
     calib = parser.add_argument_group("calibration, for --save-depth and --ply")
     calib.add_argument("--calib", type=Path, metavar="FILE", help="Middlebury calib.txt (cam0, doffs, baseline in mm)")
@@ -177,6 +187,8 @@ def _check_predict_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name} must be > 0, got {value}")
     if _needs_calibration(args) and args.calib is None and args.focal is None and not args.demo:
         raise ValueError("--save-depth and --ply need a calibration: --calib FILE or --focal PX --baseline M")
+    if args.min_confidence is not None and not 0 <= args.min_confidence <= 1:
+        raise ValueError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     if args.adapt_steps < 0:
         raise ValueError(f"--adapt must be >= 0, got {args.adapt_steps}")
     if args.adapt_carry and not args.adapt_steps:
@@ -191,15 +203,20 @@ def _check_predict_args(args: argparse.Namespace) -> None:
 
 def _output_kinds(args: argparse.Namespace) -> tuple[str, ...]:
     """The output kinds asked for: the colour PNG and one per file option given."""
-    asked = (kind for dest, kind in _FILE_OPTIONS.items() if getattr(args, dest) is not None)
-    return (*DEFAULT_OUTPUTS, *asked)
+    asked = [kind for dest, kind in _FILE_OPTIONS.items() if getattr(args, dest) is not None]
+    companions = [_COMPANIONS[kind][0] for kind in asked if kind in _COMPANIONS]
+    return (*DEFAULT_OUTPUTS, *asked, *companions)
 
 
 def _explicit_paths(args: argparse.Namespace) -> dict[str, Path]:
     """Output kind -> the PATH given to its option (options given without one are left out)."""
-    return {
+    paths = {
         kind: getattr(args, dest) for dest, kind in _FILE_OPTIONS.items() if getattr(args, dest) not in (None, _DERIVED)
     }
+    for kind, (companion, suffix) in _COMPANIONS.items():
+        if kind in paths:
+            paths[companion] = paths[kind].with_suffix(suffix)
+    return paths
 
 
 def _needs_calibration(args: argparse.Namespace) -> bool:
@@ -274,7 +291,7 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
     the matcher)."""
     import time
 
-    from .io.outputs import output_paths, write_outputs
+    from .io.outputs import needs_confidence, output_paths, write_outputs
 
     kinds = _output_kinds(args)
     paths = {"png": args.output, **_explicit_paths(args)}
@@ -284,7 +301,11 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
         calibration.for_size(*left.shape[:2])  # so does a calibration of another size
     matcher = _make_matcher(args)
     start = time.perf_counter()
-    disp = matcher.compute(left, right)
+    confidence = None
+    if needs_confidence(kinds, args.min_confidence):
+        disp, confidence = matcher.compute(left, right, return_confidence=True)
+    else:
+        disp = matcher.compute(left, right)
     seconds = time.perf_counter() - start
     write_outputs(
         disp,
@@ -295,6 +316,8 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
         vmax=_vmax(args),
         ply_binary=not args.ply_ascii,
         paths=paths,
+        confidence=confidence,
+        min_confidence=args.min_confidence,
     )
     return disp, seconds, matcher
 
@@ -321,6 +344,7 @@ def _run_folders(args: argparse.Namespace) -> int:
         vmax=_vmax(args),
         ply_binary=not args.ply_ascii,
         progress=True,
+        min_confidence=args.min_confidence,
     )
     width = max(len(prediction.pair.left.name) for prediction in done)
     print(f"{'pair':<{width}}  {'size':>11}  seconds")

@@ -106,6 +106,26 @@ def _fill_network_input(buffer: torch.Tensor, rgb: np.ndarray) -> None:
 # ------------------------------------------------------------------------------------ matcher
 
 
+def _cropped(map_: torch.Tensor, height: int, width: int) -> np.ndarray:
+    """The (H, W) float32 top-left crop of a (1, 1, Hp, Wp) map, as a new array (the output may
+    be a view of the matcher's reused buffers)."""
+    return np.array(map_[0, 0, :height, :width].float().numpy(), dtype=np.float32, order="C", copy=True)
+
+
+def _disparity_and_confidence(network: nn.Module, left: torch.Tensor, right: torch.Tensor):
+    """(disparity, confidence), each (B, 1, Hp, Wp), from one two-view forward pass."""
+    from .confidence import confidence_from_views
+
+    forward_views = getattr(network, "forward_views", None)
+    if forward_views is None:
+        raise TypeError(
+            f"StereoMatcher.compute: return_confidence needs a network with forward_views (an LTNet), "
+            f"got {type(network).__name__}"
+        )
+    views = forward_views(left, right)
+    return views["disp"], confidence_from_views(views)
+
+
 class StereoMatcher:
     """LTNet on numpy images: normalise, pad, run, crop.
 
@@ -287,9 +307,11 @@ class StereoMatcher:
             self._network = self._network_source = self._inputs = None
             self._adapted = None
 
-    def _compute_adapted(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> np.ndarray:
+    def _compute_adapted(
+        self, left_rgb: np.ndarray, right_rgb: np.ndarray, return_confidence: bool
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """:meth:`compute` with test-time adaptation (``adapt_steps`` > 0)."""
-        from .train.adapt import adapt_to_pair
+        from .train.adapt import adapt_to_pair, prepare_pair
 
         def tensor(rgb: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).unsqueeze(0)
@@ -307,7 +329,16 @@ class StereoMatcher:
             self.last_adaptation = result.record
             if self.adapt_carry:
                 self._adapted = result.model
-            return np.array(result.disp[0, 0].float().numpy(), dtype=np.float32, order="C", copy=True)
+            height, width = left_rgb.shape[:2]
+            disp = _cropped(result.disp, height, width)
+            if not return_confidence:
+                return disp
+            # The confidence of the adapted weights: one more forward pass, with their views.
+            x_left, x_right = prepare_pair(tensor(left_rgb), tensor(right_rgb), self.max_disp)
+            autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.precision == "bf16")
+            with torch.inference_mode(), autocast:
+                _, confidence = _disparity_and_confidence(result.model, x_left, x_right)
+            return disp, _cropped(confidence, height, width)
 
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """The network input size for an H x W pair: multiples of 32, and at least max_disp wide
@@ -353,8 +384,10 @@ class StereoMatcher:
         blank = np.zeros((int(height), int(width), 3), dtype=np.uint8)
         self.compute(blank, blank)
 
-    def compute(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """Disparity of the left view of a rectified pair.
+    def compute(
+        self, left: np.ndarray, right: np.ndarray, *, return_confidence: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Disparity of the left view of a rectified pair (and, if asked, its confidence).
 
         The images are normalised with the ImageNet mean / std and padded to the network's size
         (:meth:`padded_size`) on the right and at the bottom, then the result is cropped back.
@@ -370,10 +403,15 @@ class StereoMatcher:
             left: (H, W) grey or (H, W, 3) RGB left image: uint8, uint16 (full range), or float
                 in [0, 1]. Any H, W >= 2.
             right: the right image, same shape and kind.
+            return_confidence: also return the per-pixel confidence (:mod:`ltnet.confidence`:
+                the probability mass of the cost volume's top-k bins), from the same forward
+                pass. Default: False.
 
         Returns:
             (H, W) float32 disparity in pixels of the left view, >= 0 (a new array: it does not
-            share memory with the matcher's buffers).
+            share memory with the matcher's buffers); with ``return_confidence``, the tuple
+            ``(disparity, confidence)``, confidence (H, W) float32 in [0, 1] (higher: more
+            likely right).
 
         Raises:
             TypeError: an image is not a numpy array or has another dtype (e.g. int64, bool).
@@ -387,8 +425,12 @@ class StereoMatcher:
                 f"StereoMatcher.compute: left and right must have the same shape, got left "
                 f"{left.shape} and right {right.shape}"
             )
+        if not isinstance(return_confidence, bool):
+            raise TypeError(
+                f"StereoMatcher.compute: return_confidence must be a bool, got {type(return_confidence).__name__}"
+            )
         if self.adapt_steps:
-            return self._compute_adapted(left_rgb, right_rgb)
+            return self._compute_adapted(left_rgb, right_rgb, return_confidence)
         height, width = left_rgb.shape[:2]
         padded = self.padded_size(height, width)
         autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else contextlib.nullcontext()
@@ -400,12 +442,14 @@ class StereoMatcher:
                 _fill_network_input(x_left, left_rgb)
                 _fill_network_input(x_right, right_rgb)
                 with autocast:
-                    disp = network(x_left, x_right)
+                    if return_confidence:
+                        disp, confidence = _disparity_and_confidence(network, x_left, x_right)
+                    else:
+                        disp = network(x_left, x_right)
                 if disp.shape != (1, 1) + padded:
                     raise RuntimeError(
                         f"StereoMatcher.compute: the model returned {tuple(disp.shape)}, expected "
                         f"(1, 1, {padded[0]}, {padded[1]})"
                     )
-                # A copy: the output may be a view of the reused input buffers.
-                crop = disp[0, 0, :height, :width].float().numpy()
-                return np.array(crop, dtype=np.float32, order="C", copy=True)
+                result = _cropped(disp, height, width)
+                return (result, _cropped(confidence, height, width)) if return_confidence else result

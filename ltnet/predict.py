@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .inference import StereoMatcher
 from .io.calibration import Calibration
-from .io.outputs import DEFAULT_OUTPUTS, check_outputs, write_outputs
+from .io.outputs import DEFAULT_OUTPUTS, check_min_confidence, check_outputs, needs_confidence, write_outputs
 from .io.pairs import ImagePair, check_pairs, pair_folders, read_pair
 
 __all__ = ["Prediction", "predict_pairs", "predict_folder"]
@@ -90,6 +90,7 @@ def predict_pairs(
     vmax: float | None = None,
     ply_binary: bool = True,
     progress: bool = False,
+    min_confidence: float | None = None,
 ) -> list[Prediction]:
     """Predict every pair and write its outputs to ``out_dir/<pair name><suffix>``.
 
@@ -109,6 +110,8 @@ def predict_pairs(
             percentile.
         ply_binary: binary PLY, else ASCII. Default: True.
         progress: show a progress bar on stderr. Default: False.
+        min_confidence: pixels whose confidence is below this are invalid in every output
+            (see :mod:`ltnet.io.outputs`). Default: None.
 
     Returns:
         one :class:`Prediction` per pair, in order.
@@ -120,11 +123,13 @@ def predict_pairs(
     """
     fn = "predict_pairs"
     pairs, kinds, out_dir = _check(fn, pairs, out_dir, outputs, calibration)
+    check_min_confidence(fn, min_confidence)
     matcher = _matcher(fn, matcher)
     if progress:
         from tqdm import tqdm
 
         pairs = tqdm(pairs, desc="ltnet predict", unit="pair", file=sys.stderr)
+    with_confidence = needs_confidence(kinds, min_confidence)
     out_dir.mkdir(parents=True, exist_ok=True)
     done = []
     for pair in pairs:
@@ -132,7 +137,11 @@ def predict_pairs(
         if calibration is not None:
             calibration.for_size(*left.shape[:2])  # a calibration of another size fails first
         start = time.perf_counter()
-        disparity = matcher.compute(left, right)
+        confidence = None
+        if with_confidence:
+            disparity, confidence = matcher.compute(left, right, return_confidence=True)
+        else:
+            disparity = matcher.compute(left, right)
         seconds = time.perf_counter() - start
         files = write_outputs(
             disparity,
@@ -142,6 +151,8 @@ def predict_pairs(
             image=left,
             vmax=vmax,
             ply_binary=ply_binary,
+            confidence=confidence,
+            min_confidence=min_confidence,
         )
         done.append(Prediction(pair, files, disparity.shape, seconds))
     return done
@@ -158,6 +169,7 @@ def predict_folder(
     vmax: float | None = None,
     ply_binary: bool = True,
     progress: bool = False,
+    min_confidence: float | None = None,
 ) -> list[Prediction]:
     """Predict the same-named image pairs of two folders (``left_dir/x.png`` with
     ``right_dir/x.png``) and write ``out_dir/x.png`` and the other outputs asked for.
@@ -171,13 +183,14 @@ def predict_folder(
             builds one. Default: None, ``StereoMatcher()`` (the shipped weights, max_disp 192).
             Either is built after the folders are checked.
         outputs: names of :data:`ltnet.io.outputs.OUTPUT_KINDS`: ``png``, ``npy``, ``pfm``,
-            ``png16``, ``depth``, ``ply``. Default: ``("png",)``.
+            ``png16``, ``depth``, ``ply``, ``confidence``, ``confidence_npy``. Default: ``("png",)``.
         calibration: needed for ``depth`` and ``ply``, e.g.
             ``ltnet.io.calibration.read_calibration("calib.txt")``. Default: None.
         vmax: the disparity drawn with the last colour in ``png`` (e.g. ``matcher.max_disp``
             for colours comparable between images); default: each image's 99th percentile.
         ply_binary: binary PLY, else ASCII. Default: True.
         progress: show a progress bar on stderr. Default: False.
+        min_confidence: pixels of lower confidence are invalid in every output. Default: None.
 
     Returns:
         one :class:`Prediction` per pair (its files, size and inference time), in file-name order.
@@ -197,4 +210,5 @@ def predict_folder(
         vmax=vmax,
         ply_binary=ply_binary,
         progress=progress,
+        min_confidence=min_confidence,
     )

@@ -1,19 +1,26 @@
 """Writing a predicted disparity: every output kind, one function per kind, and
 :func:`write_outputs` for several at once.
 
-=========  ====================  ===================================================
-kind       default file          written by
-=========  ====================  ===================================================
-``png``    ``BASE.png``          :func:`ltnet.visualize.write_disparity_png` (colours)
-``npy``    ``BASE.npy``          :func:`write_npy` (float32 disparity, pixels)
-``pfm``    ``BASE.pfm``          :func:`ltnet.data.formats.write_pfm` (the same)
-``png16``  ``BASE_disp16.png``   :func:`ltnet.data.formats.write_kitti_disparity`
-``depth``  ``BASE_depth.npy``    :func:`write_depth` (metres, .npy or .pfm)
-``ply``    ``BASE.ply``          :func:`write_point_cloud` (metres, coloured)
-=========  ====================  ===================================================
+==================  =======================  ===============================================
+kind                default file             written by
+==================  =======================  ===============================================
+``png``             ``BASE.png``             :func:`ltnet.visualize.write_disparity_png`
+``npy``             ``BASE.npy``             :func:`write_npy` (float32 disparity, pixels)
+``pfm``             ``BASE.pfm``             :func:`ltnet.data.formats.write_pfm` (the same)
+``png16``           ``BASE_disp16.png``      :func:`ltnet.data.formats.write_kitti_disparity`
+``depth``           ``BASE_depth.npy``       :func:`write_depth` (metres, .npy or .pfm)
+``ply``             ``BASE.ply``             :func:`write_point_cloud` (metres, coloured)
+``confidence``      ``BASE_confidence.png``  :func:`write_confidence_png` (8-bit grey)
+``confidence_npy``  ``BASE_confidence.npy``  :func:`write_npy` (float32 in [0, 1])
+==================  =======================  ===============================================
 
-``depth`` and ``ply`` need a :class:`~ltnet.io.calibration.Calibration`. BASE is a path without
-suffix (``out/pair``); each file's name adds the kind's suffix unless a path is given for it.
+``depth`` and ``ply`` need a :class:`~ltnet.io.calibration.Calibration`, the confidence kinds
+the confidence map (``StereoMatcher.compute(..., return_confidence=True)``). With
+``min_confidence`` every kind draws or stores the pixels below it as invalid: NaN in the float
+files, 0 in the 16-bit PNG (KITTI's invalid value), black in the colour PNG, no point in the PLY.
+
+BASE is a path without suffix (``out/pair``); each file's name adds the kind's suffix unless a
+path is given for it.
 
 Adding a kind is one :class:`OutputKind` row in :data:`OUTPUT_KINDS` and one line in
 :func:`write_outputs` that calls its writer.
@@ -30,7 +37,7 @@ import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import numpy as np
@@ -47,6 +54,9 @@ __all__ = [
     "write_npy",
     "write_depth",
     "write_point_cloud",
+    "write_confidence_png",
+    "needs_confidence",
+    "check_min_confidence",
     "write_outputs",
 ]
 
@@ -62,12 +72,14 @@ class OutputKind:
         suffix: added to the base path when no path is given for the file.
         description: what the file holds, for help texts.
         needs_calibration: whether writing it needs a calibration (depth, 3-D points).
+        needs_confidence: whether writing it needs the confidence map.
     """
 
     name: str
     suffix: str
     description: str
     needs_calibration: bool = False
+    needs_confidence: bool = False
 
 
 OUTPUT_KINDS: dict[str, OutputKind] = {
@@ -84,6 +96,10 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
             needs_calibration=True,
         ),
         OutputKind("ply", ".ply", "coloured point cloud in metres, OpenCV camera frame", needs_calibration=True),
+        OutputKind(
+            "confidence", "_confidence.png", "confidence in [0, 1], 8-bit grey PNG (255 = 1)", needs_confidence=True
+        ),
+        OutputKind("confidence_npy", "_confidence.npy", "confidence in [0, 1], float32 .npy", needs_confidence=True),
     )
 }
 # What a prediction writes when no kinds are asked for.
@@ -234,6 +250,32 @@ def write_point_cloud(
     write_ply(path, points, colors, binary=binary)
 
 
+def needs_confidence(kinds: str | Iterable[str], min_confidence: float | None = None) -> bool:
+    """Whether writing ``kinds`` (with ``min_confidence``) needs the confidence map."""
+    names = {kinds} if isinstance(kinds, str) else set(kinds)
+    return min_confidence is not None or any(OUTPUT_KINDS[n].needs_confidence for n in names if n in OUTPUT_KINDS)
+
+
+def write_confidence_png(path: PathLike, confidence: np.ndarray) -> None:
+    """Write (H, W) confidence in [0, 1] as an 8-bit grey PNG (0 -> 0, 1 -> 255)."""
+    import cv2
+    import numpy as np
+
+    grey = np.round(np.clip(np.nan_to_num(confidence, nan=0.0), 0.0, 1.0) * 255).astype(np.uint8)
+    if not cv2.imwrite(str(path), grey):
+        raise OSError(f"write_confidence_png: cannot write {path}")
+
+
+def check_min_confidence(fn: str, min_confidence: Any) -> None:
+    """A ValueError / TypeError unless ``min_confidence`` is None or a number in [0, 1]."""
+    if min_confidence is None:
+        return
+    if isinstance(min_confidence, bool) or not isinstance(min_confidence, (int, float)):
+        raise TypeError(f"{fn}: min_confidence must be a number in [0, 1], got {type(min_confidence).__name__}")
+    if not 0 <= min_confidence <= 1:
+        raise ValueError(f"{fn}: min_confidence must be in [0, 1], got {min_confidence}")
+
+
 def write_outputs(
     disparity: np.ndarray,
     base_path: PathLike,
@@ -244,6 +286,8 @@ def write_outputs(
     vmax: float | None = None,
     ply_binary: bool = True,
     paths: Mapping[str, PathLike] | None = None,
+    confidence: np.ndarray | None = None,
+    min_confidence: float | None = None,
 ) -> dict[str, Path]:
     """Write one disparity map as every kind asked for (see the table of :mod:`ltnet.io.outputs`).
 
@@ -261,6 +305,10 @@ def write_outputs(
         ply_binary: binary little-endian PLY, else ASCII. Default: True.
         paths: explicit files by kind (e.g. ``{"png": "disp.jpg"}``); the others are named after
             ``base_path``. Default: None.
+        confidence: the (H, W) confidence in [0, 1], needed for the confidence kinds and for
+            ``min_confidence``. Default: None.
+        min_confidence: pixels of lower confidence are invalid in every output (NaN, 0, black,
+            no point). Default: None (every pixel valid).
 
     Returns:
         kind -> the file written, in :data:`OUTPUT_KINDS` order.
@@ -281,6 +329,14 @@ def write_outputs(
     disparity = np.asarray(disparity)
     if disparity.ndim != 2 or disparity.size == 0:
         raise ValueError(f"{fn}: disparity must be a non-empty (H, W) array, got shape {disparity.shape}")
+    check_min_confidence(fn, min_confidence)
+    if confidence is not None and (not isinstance(confidence, np.ndarray) or confidence.shape != disparity.shape):
+        got = confidence.shape if isinstance(confidence, np.ndarray) else type(confidence).__name__
+        raise ValueError(f"{fn}: confidence must be an array of the disparity's shape {disparity.shape}, got {got}")
+    if needs_confidence(names, min_confidence) and confidence is None:
+        raise ValueError(f"{fn}: the confidence outputs and min_confidence need confidence= (the confidence map)")
+    if min_confidence is not None:
+        disparity = np.where(confidence >= min_confidence, disparity, np.float32(np.nan)).astype(np.float32)
     if calibration is not None and any(OUTPUT_KINDS[name].needs_calibration for name in names):
         calibration = calibration.for_size(*disparity.shape)  # a wrong size fails before any file
     writers = {
@@ -290,6 +346,8 @@ def write_outputs(
         "png16": lambda path: write_kitti_disparity(path, disparity),
         "depth": lambda path: write_depth(path, disparity, calibration),
         "ply": lambda path: write_point_cloud(path, disparity, calibration, image, binary=ply_binary),
+        "confidence": lambda path: write_confidence_png(path, confidence),
+        "confidence_npy": lambda path: write_npy(path, confidence),
     }
     for path in files.values():
         path.parent.mkdir(parents=True, exist_ok=True)
