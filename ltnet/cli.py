@@ -113,7 +113,8 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         type=int,
         default=DEFAULT_MAX_DISP,
         metavar="N",
-        help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
+        help=f"disparity search range in pixels, any N >= 1 (the network runs at the next multiple of "
+        f"{DISP_MULTIPLE}; disparities are clipped to N) (default: %(default)s)",
     )
     model.add_argument(
         "--precision",
@@ -257,6 +258,14 @@ def _report_weight_warnings(args: argparse.Namespace, build: Callable[[], Any]) 
 
 def _make_matcher(args: argparse.Namespace):
     from .inference import StereoMatcher
+
+    if args.max_disp >= 1 and args.max_disp % DISP_MULTIPLE:
+        network = -(-args.max_disp // DISP_MULTIPLE) * DISP_MULTIPLE
+        print(
+            f"ltnet {args.command}: --max-disp {args.max_disp}: the network searches {network} px (a multiple of "
+            f"{DISP_MULTIPLE}); disparities are clipped to {args.max_disp}",
+            file=sys.stderr,
+        )
 
     return _report_weight_warnings(
         args,
@@ -453,7 +462,8 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         type=int,
         default=DEFAULT_MAX_DISP,
         metavar="N",
-        help=f"disparity search range in pixels, a multiple of {DISP_MULTIPLE} (default: %(default)s)",
+        help=f"disparity search range in pixels, any N >= 1 (the network runs at the next multiple of "
+        f"{DISP_MULTIPLE}; disparities are clipped to N) (default: %(default)s)",
     )
     parser.add_argument("--opset", type=int, default=None, metavar="N", help="ONNX opset, >= 18 (default: 18)")
     parser.set_defaults(handler=run_export)

@@ -25,12 +25,14 @@ from torch.nn.modules.conv import _ConvNd
 
 from .model.constants import (
     DEFAULT_MAX_DISP,
+    DISP_MULTIPLE,
     IMAGENET_MEAN,
     IMAGENET_STD,
     PRECISIONS,
     check_max_disp,
     padded_size,
     replicate_border_,
+    round_up,
 )
 from .model.loading import (
     NoDefaultWeightsWarning,
@@ -138,7 +140,9 @@ class StereoMatcher:
     Args:
         weights: a checkpoint path or dict, ours or published, or None for the packaged
             default weights; see :func:`load_model`. Default: None.
-        max_disp: disparity search range in pixels, a positive multiple of 32. Default: 192.
+        max_disp: disparity search range in pixels, any int >= 1. The network runs at the next
+            multiple of 32 (:attr:`network_max_disp`) and the disparities are clipped to
+            ``max_disp``. Default: 192.
         precision: "fp32", or "bf16" to run under ``torch.autocast("cpu", dtype=torch.bfloat16)``
             (faster on CPUs with AMX / AVX512-BF16, emulated and slower elsewhere; bf16 keeps 8
             significant bits, so expect disparities to move by a fraction of a pixel).
@@ -165,6 +169,8 @@ class StereoMatcher:
             optimised copy at the next call; after changing the model's weights in place, call
             :meth:`reset`.
         trained: False when the model is a random initialisation (no weights given, none shipped).
+        max_disp: the range asked for; disparities are clipped to it.
+        network_max_disp: the network's range, ``max_disp`` rounded up to a multiple of 32.
 
     :meth:`compute` calls on one matcher from several Python threads run one after the other
     (they share the input buffers).
@@ -189,12 +195,16 @@ class StereoMatcher:
         adapt_steps: int = 0,
         adapt_carry: bool = False,
     ) -> None:
-        max_disp = check_max_disp("StereoMatcher", max_disp)
+        if isinstance(max_disp, bool) or not isinstance(max_disp, (int, np.integer)):
+            raise TypeError(f"StereoMatcher: max_disp must be an int, got {type(max_disp).__name__}")
+        if max_disp < 1:
+            raise ValueError(f"StereoMatcher: max_disp must be a positive int (pixels), got {max_disp}")
         self._set_options(precision, threads, optimize)
         self._set_adaptation(adapt_steps, adapt_carry)
         self.trained = weights is not None or default_weights_available()
-        self.model = load_model(weights, max_disp=max_disp)
-        self.max_disp = max_disp
+        self.max_disp = int(max_disp)
+        self.network_max_disp = round_up(self.max_disp, DISP_MULTIPLE)
+        self.model = load_model(weights, max_disp=self.network_max_disp)
         self._init_runtime()
 
     @classmethod
@@ -224,7 +234,7 @@ class StereoMatcher:
             if max_disp is None:
                 raise ValueError("StereoMatcher.from_model: model has no max_disp; pass max_disp")
         matcher = cls.__new__(cls)
-        matcher.max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
+        matcher.max_disp = matcher.network_max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
         matcher._set_options(precision, threads, optimize)
         matcher._set_adaptation(0, False)
         matcher.trained = True
@@ -330,20 +340,26 @@ class StereoMatcher:
             if self.adapt_carry:
                 self._adapted = result.model
             height, width = left_rgb.shape[:2]
-            disp = _cropped(result.disp, height, width)
+            disp = self._clipped(_cropped(result.disp, height, width))
             if not return_confidence:
                 return disp
             # The confidence of the adapted weights: one more forward pass, with their views.
-            x_left, x_right = prepare_pair(tensor(left_rgb), tensor(right_rgb), self.max_disp)
+            x_left, x_right = prepare_pair(tensor(left_rgb), tensor(right_rgb), self.network_max_disp)
             autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.precision == "bf16")
             with torch.inference_mode(), autocast:
                 _, confidence = _disparity_and_confidence(result.model, x_left, x_right)
             return disp, _cropped(confidence, height, width)
 
+    def _clipped(self, disparity: np.ndarray) -> np.ndarray:
+        """``disparity`` clipped to :attr:`max_disp` in place, where the network's range is wider."""
+        if self.max_disp < self.network_max_disp:
+            np.minimum(disparity, np.float32(self.max_disp), out=disparity)
+        return disparity
+
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """The network input size for an H x W pair: multiples of 32, and at least max_disp wide
         (the cost volume needs max_disp columns to shift over)."""
-        return padded_size(height, width, self.max_disp)
+        return padded_size(height, width, self.network_max_disp)
 
     @contextlib.contextmanager
     def _thread_scope(self) -> Iterator[None]:
@@ -451,5 +467,5 @@ class StereoMatcher:
                         f"StereoMatcher.compute: the model returned {tuple(disp.shape)}, expected "
                         f"(1, 1, {padded[0]}, {padded[1]})"
                     )
-                result = _cropped(disp, height, width)
+                result = self._clipped(_cropped(disp, height, width))
                 return (result, _cropped(confidence, height, width)) if return_confidence else result

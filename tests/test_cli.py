@@ -321,9 +321,15 @@ class TestErrors:
 
     def test_bad_max_disp_exits_2(self, tmp_path, capsys):
         left, right = write_pair(tmp_path)
-        code = main(["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--max-disp", "40"])
+        code = main(["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--max-disp", "0"])
         assert code == 2
-        assert "max_disp must be a positive multiple of 32, got 40" in capsys.readouterr().err
+        assert "max_disp must be a positive int (pixels), got 0" in capsys.readouterr().err
+
+    def test_a_range_off_the_multiple_is_rounded_up_and_said_once(self, tmp_path, ramp, capsys):
+        left, right = write_pair(tmp_path)
+        assert main(["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--max-disp", "50"]) == 0
+        err = capsys.readouterr().err
+        assert err.count("--max-disp 50: the network searches 64 px") == 1
 
     def test_missing_file_through_python_m_has_no_traceback(self, tmp_path):
         result = subprocess.run(

@@ -234,10 +234,20 @@ class TestComputeErrors:
             probe_matcher.compute(left, right)
         assert not probe_matcher.model.calls  # checked before any work
 
-    @pytest.mark.parametrize("max_disp", [0, -32, 40, 16])
-    def test_raises_when_max_disp_is_not_a_positive_multiple_of_32(self, max_disp):
-        with pytest.raises(ValueError, match=f"max_disp must be a positive multiple of 32, got {max_disp}"):
+    @pytest.mark.parametrize("max_disp", [0, -32])
+    def test_raises_when_max_disp_is_not_positive(self, max_disp):
+        with pytest.raises(ValueError, match=f"max_disp must be a positive int \\(pixels\\), got {max_disp}"):
             StereoMatcher(max_disp=max_disp)
+
+    @pytest.mark.parametrize("max_disp, network", [(40, 64), (16, 32), (1, 32), (64, 64)])
+    def test_any_range_runs_the_network_at_the_next_multiple_and_clips_to_it(self, max_disp, network):
+        matcher = StereoMatcher(max_disp=max_disp)
+        assert (matcher.max_disp, matcher.network_max_disp, matcher.model.max_disp) == (max_disp, network, network)
+        rng = np.random.default_rng(0)
+        scene = rng.integers(0, 256, (32, 140, 3), dtype=np.uint8)
+        disparity = matcher.compute(scene[:, :100], scene[:, 30:130])  # a true disparity of 30 px
+        assert disparity.max() <= max_disp
+        assert matcher.padded_size(32, 20) == (32, network)
 
     @pytest.mark.parametrize("max_disp", [32.0, "64", True])
     def test_raises_when_max_disp_is_not_an_int(self, max_disp):
