@@ -150,6 +150,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     for dest, kind in _FILE_OPTIONS.items():
         out.add_argument(_option(dest), **optional_path, help=OUTPUT_KINDS[kind].description)
     out.add_argument("--ply-ascii", action="store_true", help="PLY as text (default: binary little-endian)")
+    out.add_argument("-q", "--quiet", action="store_true", help="print nothing on success (errors still go to stderr)")
     out.add_argument(
         "--min-confidence",
         type=float,
@@ -291,13 +292,16 @@ def run_predict(args: argparse.Namespace) -> int:
 
     calibration = _calibration(args)
     left, right = read_pair(args.left, args.right)
-    _predict_and_write(args, left, right, calibration)
+    _, seconds, _ = _predict_and_write(args, left, right, calibration)
+    if not args.quiet:
+        written = ", ".join(str(path) for path in args.written.values())
+        print(f"ltnet predict: {left.shape[1]}x{left.shape[0]} pair in {seconds:.2f} s; wrote {written}")
     return EXIT_OK
 
 
 def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibration: Any) -> tuple[Any, float, Any]:
     """Run one pair and write ``-o`` and the files asked for; (disparity, inference seconds,
-    the matcher)."""
+    the matcher). ``args.written`` gets the files (kind -> path)."""
     import time
 
     from .io.outputs import needs_confidence, output_paths, write_outputs
@@ -316,7 +320,7 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
     else:
         disp = matcher.compute(left, right)
     seconds = time.perf_counter() - start
-    write_outputs(
+    args.written = write_outputs(
         disp,
         base,
         kinds,
@@ -352,9 +356,11 @@ def _run_folders(args: argparse.Namespace) -> int:
         calibration=calibration,
         vmax=_vmax(args),
         ply_binary=not args.ply_ascii,
-        progress=True,
+        progress=not args.quiet,
         min_confidence=args.min_confidence,
     )
+    if args.quiet:
+        return EXIT_OK
     width = max(len(prediction.pair.left.name) for prediction in done)
     print(f"{'pair':<{width}}  {'size':>11}  seconds")
     for prediction in done:
@@ -378,6 +384,8 @@ def _run_demo(args: argparse.Namespace) -> int:
     # skimage marks unknown ground truth with NaN; 0 would be unknown too (no pixel at infinity).
     metrics = disparity_metrics(disp, gt, valid=np.isfinite(gt) & (np.nan_to_num(gt) > 0))
     note = "" if matcher.trained else " (random weights: meaningless)"
+    if args.quiet:
+        return EXIT_OK
     print(
         f"Motorcycle {left.shape[1]}x{left.shape[0]}: EPE {metrics['epe']:.2f} px, bad-3 "
         f"{metrics['bad3']:.1f} % over {metrics['pixels']} pixels with ground truth, "

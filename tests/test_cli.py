@@ -427,3 +427,14 @@ def test_folder_mode_names_a_missing_calibration_file_before_any_work(tmp_path, 
     )
     assert code == 2
     assert "missing_calib.txt" in capsys.readouterr().err and not out.exists()
+
+
+class TestQuiet:
+    def test_a_single_pair_says_what_it_wrote_and_quiet_silences_it(self, tmp_path, ramp, capsys):
+        left, right = write_pair(tmp_path)
+        out = tmp_path / "d.png"
+        assert main(["predict", str(left), str(right), "-o", str(out), "--save-npy"]) == 0
+        printed = capsys.readouterr().out
+        assert str(out) in printed and str(tmp_path / "d.npy") in printed and " s; wrote " in printed
+        assert main(["predict", str(left), str(right), "-o", str(out), "--quiet"]) == 0
+        assert capsys.readouterr().out == ""
