@@ -32,6 +32,8 @@ _EXPORTS = {
     # prediction I/O
     "read_pair": "ltnet.io.pairs",
     "pair_folders": "ltnet.io.pairs",
+    "find_pairs": "ltnet.io.pairs",
+    "read_pair_list": "ltnet.io.pairs",
     "Calibration": "ltnet.io.calibration",
     "read_calibration": "ltnet.io.calibration",
     "depth_from_disparity": "ltnet.io.calibration",

@@ -87,8 +87,17 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("left", nargs="?", type=Path, help="left image, or folder of left images")
+    parser.add_argument(
+        "left",
+        nargs="?",
+        type=Path,
+        help="left image, folder of left images, or one folder of pairs found by their names "
+        "(x_left/x_right, x_L/x_R, left_x/right_x, KITTI image_2/ + image_3/, Middlebury im0/im1)",
+    )
     parser.add_argument("right", nargs="?", type=Path, help="right image, or folder of right images")
+    parser.add_argument(
+        "--pairs", type=Path, metavar="LIST", help="text file of pairs, 'LEFT RIGHT' per line (no LEFT RIGHT then)"
+    )
     parser.add_argument(
         "-o",
         "--output",
@@ -175,10 +184,14 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
 def _check_predict_args(args: argparse.Namespace) -> None:
     from .io.pairs import IMAGE_SUFFIXES
 
-    if args.demo and (args.left or args.right):
-        raise ValueError("--demo takes no LEFT RIGHT")
-    if not args.demo and (args.left is None or args.right is None):
-        raise ValueError("give LEFT and RIGHT (two images or two folders), or --demo")
+    if args.demo and (args.left or args.right or args.pairs):
+        raise ValueError("--demo takes no LEFT RIGHT and no --pairs")
+    if args.pairs is not None and (args.left or args.right):
+        raise ValueError("--pairs LIST takes no LEFT RIGHT")
+    if not args.demo and args.pairs is None and args.left is None:
+        raise ValueError("give LEFT and RIGHT (two images or two folders), one folder of pairs, --pairs LIST or --demo")
+    if args.left is not None and args.right is None and not args.left.is_dir():
+        raise ValueError(f"with one LEFT it must be a folder of pairs, got {args.left} (or give LEFT RIGHT)")
     if args.calib is not None and (args.focal is not None or args.baseline is not None):
         raise ValueError("give either --calib or --focal/--baseline, not both")
     if (args.focal is None) != (args.baseline is None):
@@ -198,7 +211,7 @@ def _check_predict_args(args: argparse.Namespace) -> None:
     depth = args.save_depth
     if depth not in (None, _DERIVED) and depth.suffix.lower() not in DEPTH_SUFFIXES:
         raise ValueError(f"--save-depth must end in {' or '.join(DEPTH_SUFFIXES)}, got {depth}")
-    folders = not args.demo and (args.left.is_dir() or args.right.is_dir())
+    folders = _folder_mode(args)
     if not folders and args.output.suffix.lower() not in IMAGE_SUFFIXES:
         raise ValueError(f"-o must be an image file such as OUT.png, got {args.output}")
 
@@ -286,7 +299,7 @@ def run_predict(args: argparse.Namespace) -> int:
     _check_predict_args(args)
     if args.demo:
         return _run_demo(args)
-    if args.left.is_dir() or args.right.is_dir():
+    if _folder_mode(args):
         return _run_folders(args)
     from .io.pairs import read_pair
 
@@ -335,18 +348,35 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
     return disp, seconds, matcher
 
 
-def _run_folders(args: argparse.Namespace) -> int:
-    from .io.pairs import pair_folders
-    from .predict import predict_pairs
+def _folder_mode(args: argparse.Namespace) -> bool:
+    """Many pairs: a --pairs list, one folder of pairs, or two folders (not --demo)."""
+    if args.demo:
+        return False
+    return args.pairs is not None or args.right is None or args.left.is_dir() or args.right.is_dir()
 
+
+def _pairs(args: argparse.Namespace) -> list:
+    """The pairs of folder mode: --pairs LIST, LEFT_DIR RIGHT_DIR, or one folder found by names."""
+    from .io.pairs import find_pairs, pair_folders, read_pair_list
+
+    if args.pairs is not None:
+        return read_pair_list(args.pairs)
+    if args.right is None:
+        return find_pairs(args.left)
     if not (args.left.is_dir() and args.right.is_dir()):
         raise ValueError(f"LEFT and RIGHT must both be folders or both be files, got {args.left} and {args.right}")
+    return pair_folders(args.left, args.right)
+
+
+def _run_folders(args: argparse.Namespace) -> int:
+    from .predict import predict_pairs
+
     explicit = [dest for dest, kind in _FILE_OPTIONS.items() if kind in _explicit_paths(args)]
     if explicit:
         names = ", ".join(map(_option, explicit))
         raise ValueError(f"in folder mode {names} take no PATH: files are named after each pair")
     calibration = _calibration(args)
-    pairs = pair_folders(args.left, args.right)
+    pairs = _pairs(args)
     # The matcher is built after predict_pairs has checked the pairs and OUT.
     done = predict_pairs(
         pairs,
@@ -361,11 +391,12 @@ def _run_folders(args: argparse.Namespace) -> int:
     )
     if args.quiet:
         return EXIT_OK
-    width = max(len(prediction.pair.left.name) for prediction in done)
-    print(f"{'pair':<{width}}  {'size':>11}  seconds")
+    width = max(4, *(len(prediction.pair.name) for prediction in done))
+    print(f"{'pair':<{width}}  {'size':>11}  seconds  written")
     for prediction in done:
         height, w = prediction.size
-        print(f"{prediction.pair.left.name:<{width}}  {f'{height}x{w}':>11}  {prediction.seconds:7.3f}")
+        written = prediction.files["png"]
+        print(f"{prediction.pair.name:<{width}}  {f'{height}x{w}':>11}  {prediction.seconds:7.3f}  {written}")
     total = sum(prediction.seconds for prediction in done)
     print(f"{len(done)} pairs, {total / len(done):.3f} s per pair (inference only; the first includes warm-up)")
     return EXIT_OK

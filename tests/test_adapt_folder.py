@@ -258,3 +258,37 @@ def test_a_pair_of_two_sizes_is_refused_naming_it(tmp_path, weights):
     cv2.imwrite(str(right_dir / "001.png"), np.zeros((HEIGHT, WIDTH - 8, 3), np.uint8))
     with pytest.raises(ValueError, match="001.png"):
         adapt_to_folder(left_dir, right_dir, tmp_path / "run", weights=weights, **FAST)
+
+
+def test_one_folder_of_named_pairs(tmp_path, weights):
+    left_dir, right_dir = _write_pairs(tmp_path, 3)
+    rig = tmp_path / "rig"
+    rig.mkdir()
+    for path in left_dir.iterdir():
+        path.rename(rig / f"{path.stem}_left.png")
+    for path in right_dir.iterdir():
+        path.rename(rig / f"{path.stem}_right.png")
+    summary = adapt_to_folder(rig, None, tmp_path / "run", weights=weights, **{**FAST, "steps": 2})
+    assert (summary["train_pairs"], summary["held_out_pairs"]) == (2, 1)
+    assert (
+        main(
+            [
+                "adapt",
+                str(rig),
+                "--out",
+                str(tmp_path / "run2"),
+                "--weights",
+                str(weights),
+                "--steps",
+                "1",
+                "--val-every",
+                "1",
+                "--crop",
+                "64",
+                "96",
+                "--max-disp",
+                str(MAX_DISP),
+            ]
+        )
+        == 0
+    )

@@ -438,3 +438,35 @@ class TestQuiet:
         assert str(out) in printed and str(tmp_path / "d.npy") in printed and " s; wrote " in printed
         assert main(["predict", str(left), str(right), "-o", str(out), "--quiet"]) == 0
         assert capsys.readouterr().out == ""
+
+
+class TestLayouts:
+    def test_one_folder_of_x_left_x_right_pairs(self, tmp_path, ramp, capsys):
+        rig = tmp_path / "rig"
+        rig.mkdir()
+        for name in ("a", "b"):
+            left, right = write_pair(tmp_path, f"{name}.png")
+            left.rename(rig / f"{name}_left.png")
+            right.rename(rig / f"{name}_right.png")
+        assert main(["predict", str(rig), "-o", str(tmp_path / "out")]) == 0
+        assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.png", "b.png"]
+        assert "2 pairs" in capsys.readouterr().out
+
+    def test_a_pair_list(self, tmp_path, ramp):
+        left, right = write_pair(tmp_path, "x.png")
+        listing = tmp_path / "pairs.txt"
+        listing.write_text(f"{left} {right}\n")
+        assert main(["predict", "--pairs", str(listing), "-o", str(tmp_path / "out")]) == 0
+        assert (tmp_path / "out" / "x.png").is_file()
+
+    def test_one_file_alone_and_pairs_with_positionals_are_refused(self, tmp_path, capsys):
+        left, _ = write_pair(tmp_path)
+        assert main(["predict", str(left), "-o", str(tmp_path / "o.png")]) == 2
+        assert "with one LEFT it must be a folder of pairs" in capsys.readouterr().err
+        assert main(["predict", str(left), "--pairs", "p.txt", "-o", str(tmp_path / "o")]) == 2
+        assert "--pairs LIST takes no LEFT RIGHT" in capsys.readouterr().err
+
+    def test_a_folder_without_pairs_is_a_clear_error(self, tmp_path, capsys):
+        (tmp_path / "empty").mkdir()
+        assert main(["predict", str(tmp_path / "empty"), "-o", str(tmp_path / "out")]) == 2
+        assert "no stereo pairs found" in capsys.readouterr().err

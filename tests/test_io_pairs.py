@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ltnet.data.formats import DataFormatError
-from ltnet.io.pairs import ImagePair, check_pairs, pair_folders, read_pair
+from ltnet.io.pairs import ImagePair, check_pairs, find_pairs, pair_folders, read_pair, read_pair_list
 
 H, W = 12, 20
 
@@ -141,3 +141,75 @@ class TestCheckPairs:
         pair = ImagePair("x", tmp_path / "l", tmp_path / "r")
         with pytest.raises(ValueError, match="share the name 'x'"):
             check_pairs([pair, pair], "here")
+
+
+class TestFindPairs:
+    @pytest.mark.parametrize(
+        "left_name, right_name",
+        [("desk_left.png", "desk_right.png"), ("desk_L.jpg", "desk_R.jpg"), ("left_desk.png", "right_desk.png")],
+    )
+    def test_one_folder_of_named_files(self, tmp_path, left_name, right_name):
+        _write(tmp_path / left_name, 1)
+        _write(tmp_path / right_name, 2)
+        _write(tmp_path / "notes.png", 3)  # no partner: not a pair
+        (pair,) = find_pairs(tmp_path)
+        assert pair == ImagePair("desk", tmp_path / left_name, tmp_path / right_name)
+
+    def test_kitti_image_2_and_image_3(self, tmp_path):
+        for view in ("image_2", "image_3"):
+            for frame in ("000000_10", "000001_10"):
+                _write(tmp_path / view / f"{frame}.png")
+        pairs = find_pairs(tmp_path)
+        assert [p.name for p in pairs] == ["000000_10", "000001_10"]
+        assert pairs[0].right == tmp_path / "image_3" / "000000_10.png"
+
+    def test_middlebury_scene_folders(self, tmp_path):
+        for scene in ("Motorcycle-perfect", "Piano-perfect"):
+            _write(tmp_path / scene / "im0.png")
+            _write(tmp_path / scene / "im1.png")
+        (tmp_path / "calib_only").mkdir()
+        pairs = find_pairs(tmp_path)
+        assert [(p.name, p.left.name, p.right.name) for p in pairs] == [
+            ("Motorcycle-perfect", "im0.png", "im1.png"),
+            ("Piano-perfect", "im0.png", "im1.png"),
+        ]
+
+    def test_no_pairs_and_ambiguous_layouts_are_errors(self, tmp_path):
+        _write(tmp_path / "a.png")
+        with pytest.raises(ValueError, match="no stereo pairs found.*x_left/x_right"):
+            find_pairs(tmp_path)
+        _write(tmp_path / "a_left.png")
+        _write(tmp_path / "a_right.png")
+        _write(tmp_path / "left_b.png")
+        _write(tmp_path / "right_b.png")
+        with pytest.raises(ValueError, match="several layouts.*--pairs"):
+            find_pairs(tmp_path)
+        with pytest.raises(NotADirectoryError, match="folder does not exist"):
+            find_pairs(tmp_path / "nope")
+
+
+class TestReadPairList:
+    def test_relative_and_absolute_paths_comments_and_clashing_stems(self, tmp_path):
+        for name in ("a/x.png", "a/y.png", "b/x.png", "b/y.png"):
+            _write(tmp_path / name)
+        listing = tmp_path / "pairs.txt"
+        listing.write_text(f"# left right\na/x.png a/y.png\n\n{tmp_path / 'b/x.png'} b/y.png\n")
+        pairs = read_pair_list(listing)
+        assert [p.name for p in pairs] == ["a_x", "b_x"]
+        assert pairs[1].left == tmp_path / "b/x.png" and pairs[1].right == tmp_path / "b/y.png"
+
+    def test_bad_lines_name_the_line(self, tmp_path):
+        _write(tmp_path / "l.png")
+        listing = tmp_path / "pairs.txt"
+        listing.write_text("l.png\n")
+        with pytest.raises(ValueError, match="pairs.txt:1: expected 'LEFT RIGHT'"):
+            read_pair_list(listing)
+        listing.write_text("l.png r.png\n")
+        with pytest.raises(FileNotFoundError, match="pairs.txt:1: no such image"):
+            read_pair_list(listing)
+        listing.write_bytes(b"\x8f\xff\x00")
+        with pytest.raises(ValueError, match="not a text file"):
+            read_pair_list(listing)
+        listing.write_text("# nothing\n")
+        with pytest.raises(ValueError, match="no pairs"):
+            read_pair_list(listing)

@@ -7,6 +7,13 @@ call, after which its output files are named. Folder layouts known so far:
 function           layout                                     pair name
 =================  =========================================  ===================================
 ``pair_folders``   ``LEFT/x.png`` with ``RIGHT/x.png``        ``x`` (the left file's stem)
+``find_pairs``     one folder: ``x_left`` / ``x_right``,      ``x``
+                   ``x_L`` / ``x_R``, ``left_x`` / ``right_x``
+                   one folder: ``image_2/`` + ``image_3/``    the file's stem (KITTI)
+                   (KITTI)
+                   one folder of scene folders, each with     the scene folder's name
+                   ``im0`` + ``im1`` (Middlebury)
+``read_pair_list`` a text file: ``LEFT RIGHT`` per line       the left file's stem (made unique)
 =================  =========================================  ===================================
 
 Adding a layout is one function ``(...) -> list[ImagePair]`` that lists the files and ends with
@@ -27,7 +34,7 @@ import numpy as np
 
 from ..data.formats import read_image
 
-__all__ = ["IMAGE_SUFFIXES", "ImagePair", "read_pair", "pair_folders", "check_pairs"]
+__all__ = ["IMAGE_SUFFIXES", "ImagePair", "read_pair", "pair_folders", "find_pairs", "read_pair_list", "check_pairs"]
 
 PathLike = str | os.PathLike
 
@@ -138,3 +145,118 @@ def pair_folders(left_dir: PathLike, right_dir: PathLike) -> list[ImagePair]:
     if not pairs:
         raise ValueError(f"{fn}: no same-named images in {left_dir} and {right_dir}")
     return check_pairs(pairs, str(left_dir))
+
+
+# One-folder naming schemes of find_pairs: (left marker, right marker, where the marker sits).
+NAME_SCHEMES = (("_left", "_right", "suffix"), ("_l", "_r", "suffix"), ("left_", "right_", "prefix"))
+KITTI_FOLDERS = ("image_2", "image_3")
+MIDDLEBURY_VIEWS = ("im0", "im1")
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _named_pairs(folder: Path) -> dict[str, list[ImagePair]]:
+    """The pairs of each naming scheme that matches at least one file pair of ``folder``."""
+    images = _images(folder)
+    by_stem = {p.stem.lower(): p for p in images}
+    found: dict[str, list[ImagePair]] = {}
+    for left_mark, right_mark, where in NAME_SCHEMES:
+        pairs = []
+        for path in images:
+            stem = path.stem.lower()
+            if where == "suffix" and stem.endswith(left_mark) and len(stem) > len(left_mark):
+                name, partner = path.stem[: -len(left_mark)], stem[: -len(left_mark)] + right_mark
+            elif where == "prefix" and stem.startswith(left_mark) and len(stem) > len(left_mark):
+                name, partner = path.stem[len(left_mark) :], right_mark + stem[len(left_mark) :]
+            else:
+                continue
+            if partner in by_stem:
+                pairs.append(ImagePair(name, path, by_stem[partner]))
+        if pairs:
+            label = f"x{left_mark}/x{right_mark}" if where == "suffix" else f"{left_mark}x/{right_mark}x"
+            found[f"files named {label}"] = pairs
+    return found
+
+
+def _middlebury_pairs(folder: Path) -> list[ImagePair]:
+    pairs = []
+    for scene in sorted(p for p in folder.iterdir() if p.is_dir()):
+        views = {p.stem.lower(): p for p in _images(scene)}
+        if all(view in views for view in MIDDLEBURY_VIEWS):
+            pairs.append(ImagePair(scene.name, views[MIDDLEBURY_VIEWS[0]], views[MIDDLEBURY_VIEWS[1]]))
+    return pairs
+
+
+def find_pairs(folder: PathLike) -> list[ImagePair]:
+    """The pairs of one folder, found by their names (the layouts of :mod:`ltnet.io.pairs`).
+
+    Looks for KITTI's ``image_2/`` and ``image_3/`` sub-folders, Middlebury scene folders (each
+    with ``im0`` and ``im1``), and files named ``x_left`` / ``x_right``, ``x_L`` / ``x_R`` or
+    ``left_x`` / ``right_x`` (any case, any image suffix). Exactly one layout must match.
+
+    Raises:
+        NotADirectoryError: ``folder`` does not exist or is a file.
+        ValueError: no layout matches, or several do (the message names them).
+    """
+    fn = "find_pairs"
+    folder = _folder(fn, "folder", folder)
+    layouts: dict[str, list[ImagePair]] = {}
+    kitti = [folder / name for name in KITTI_FOLDERS]
+    if all(path.is_dir() for path in kitti):
+        layouts["KITTI image_2/image_3"] = pair_folders(*kitti)
+    middlebury = _middlebury_pairs(folder)
+    if middlebury:
+        layouts["Middlebury scene folders (im0/im1)"] = middlebury
+    layouts.update(_named_pairs(folder))
+    if not layouts:
+        raise ValueError(
+            f"{fn}: no stereo pairs found in {folder}: expected files named x_left/x_right, x_L/x_R or "
+            "left_x/right_x, KITTI's image_2/ and image_3/, or Middlebury scene folders with im0 and im1 "
+            "(or give two folders LEFT_DIR RIGHT_DIR, or --pairs LIST)"
+        )
+    if len(layouts) > 1:
+        counts = "; ".join(f"{name}: {len(pairs)} pairs" for name, pairs in layouts.items())
+        raise ValueError(f"{fn}: {folder} matches several layouts ({counts}); give the pairs with --pairs LIST")
+    (pairs,) = layouts.values()
+    return check_pairs(pairs, str(folder))
+
+
+def read_pair_list(path: PathLike) -> list[ImagePair]:
+    """The pairs of a text file: one ``LEFT RIGHT`` pair of image paths per line, relative to the
+    file's folder unless absolute; blank lines and lines starting with ``#`` are skipped. Pairs
+    are named after the left file's stem, with the parent folder's name prefixed where two stems
+    would clash.
+
+    Raises:
+        FileNotFoundError: the list or an image it names does not exist (line number given).
+        ValueError: a line does not hold two paths, or the list holds no pair.
+    """
+    fn = "read_pair_list"
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{fn}: no such file: {path}")
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{fn}: {path} is not a text file of image paths ({error.reason})") from None
+    entries = []
+    for number, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = text.split()
+        if len(fields) != 2:
+            raise ValueError(f"{fn}: {path}:{number}: expected 'LEFT RIGHT' (two paths), got {len(fields)} fields")
+        files = [Path(f) if Path(f).is_absolute() else path.parent / f for f in fields]
+        for file in files:
+            if not file.is_file():
+                raise FileNotFoundError(f"{fn}: {path}:{number}: no such image: {file}")
+        entries.append(files)
+    stems = [left.stem for left, _ in entries]
+    pairs = [
+        ImagePair(left.stem if stems.count(left.stem) == 1 else f"{left.parent.name}_{left.stem}", left, right)
+        for left, right in entries
+    ]
+    return check_pairs(pairs, str(path))

@@ -520,7 +520,7 @@ def _check_resumed_options(path: Path, options: dict[str, Any]) -> None:
 
 def adapt_to_folder(
     left_dir: str | os.PathLike,
-    right_dir: str | os.PathLike,
+    right_dir: str | os.PathLike | None,
     out: str | os.PathLike,
     *,
     weights: Any = None,
@@ -541,11 +541,13 @@ def adapt_to_folder(
 ) -> dict[str, Any]:
     """Self-supervised fine-tuning on a folder of unlabelled rectified pairs (``ltnet adapt``).
 
-    The pairs (``left_dir/x.png`` with ``right_dir/x.png``, :func:`ltnet.io.pairs.pair_folders`)
-    are split into a training part and a held-out part (``held_out``, at least one pair). The
-    trainer (:class:`~ltnet.train.trainer.Trainer`: checkpoints, resume, logs, progress,
-    signals) minimises :class:`~ltnet.train.objectives.SelfSupervisedObjective` on random crops
-    of the training pairs, the network in eval mode, and scores the held-out pairs with
+    The pairs (``left_dir/x.png`` with ``right_dir/x.png``, :func:`ltnet.io.pairs.pair_folders`;
+    with ``right_dir=None`` the pairs of the one folder ``left_dir`` found by their names,
+    :func:`ltnet.io.pairs.find_pairs`) are split into a training part and a held-out part
+    (``held_out``, at least one pair). The trainer (:class:`~ltnet.train.trainer.Trainer`:
+    checkpoints, resume, logs, progress, signals) minimises
+    :class:`~ltnet.train.objectives.SelfSupervisedObjective` on random crops of the training
+    pairs, the network in eval mode, and scores the held-out pairs with
     :class:`~ltnet.train.scorers.PhotometricScorer` every ``val_every`` steps, keeping the best
     weights and stopping after ``patience`` scores without a better one.
 
@@ -558,7 +560,7 @@ def adapt_to_folder(
     ``log.csv``, ``val.csv``, ``summary.json``.
 
     Args:
-        left_dir, right_dir: the two folders of the pairs.
+        left_dir, right_dir: the two folders of the pairs, or one folder and None.
         out: the run folder.
         weights: the starting weights (see :func:`ltnet.model.load_model`). Default: the shipped ones.
         steps, lr, batch_size, crop, max_disp, held_out, val_every, patience,
@@ -582,7 +584,7 @@ def adapt_to_folder(
     # The trainer and the data code are imported here: adapt_to_pair (StereoMatcher) needs neither.
     from ltnet.data.datasets import StereoDataset, StereoPair
     from ltnet.data.transforms import RandomCrop
-    from ltnet.io.pairs import pair_folders
+    from ltnet.io.pairs import find_pairs, pair_folders
     from ltnet.model import load_model
     from ltnet.model.checkpoint import load_file
 
@@ -609,7 +611,7 @@ def adapt_to_folder(
     options.validate()
     if threads is not None:
         torch.set_num_threads(threads)
-    pairs = pair_folders(left_dir, right_dir)
+    pairs = find_pairs(left_dir) if right_dir is None else pair_folders(left_dir, right_dir)
     train_index, held_index = _split(len(pairs), held_out, seed)
     crop = _crop_for(pairs[0].left, options.crop, max_disp)
     stereo = [StereoPair(left=p.left, right=p.right, name=p.name) for p in pairs]
@@ -621,7 +623,7 @@ def adapt_to_folder(
     inputs = {
         "weights": _weights_label(weights),
         "left_dir": str(Path(left_dir).resolve()),
-        "right_dir": str(Path(right_dir).resolve()),
+        "right_dir": None if right_dir is None else str(Path(right_dir).resolve()),
         "max_disp": max_disp,
     }
     options_file, start_file = out_path / ADAPT_OPTIONS, out_path / START_WEIGHTS

@@ -705,8 +705,12 @@ def add_adapt_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         "no step beats them. A run found in OUT is resumed.",
         epilog=_ADAPT_EXAMPLES,
     )
-    parser.add_argument("left_dir", metavar="LEFT_DIR", help="folder of left images")
-    parser.add_argument("right_dir", metavar="RIGHT_DIR", help="folder of right images, the same names")
+    parser.add_argument(
+        "left_dir", metavar="LEFT_DIR", help="folder of left images, or one folder of pairs found by their names"
+    )
+    parser.add_argument(
+        "right_dir", nargs="?", metavar="RIGHT_DIR", help="folder of right images, the same names (omitted: one folder)"
+    )
     parser.add_argument("--out", required=True, type=Path, metavar="RUN", help="the run folder")
     parser.add_argument(
         "--weights", metavar="FILE", help="starting weights: an LTNet checkpoint (omitted: the shipped weights)"
