@@ -169,7 +169,13 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
 
     calib = parser.add_argument_group("calibration, for --save-depth and --ply")
-    calib.add_argument("--calib", type=Path, metavar="FILE", help="Middlebury calib.txt (cam0, doffs, baseline in mm)")
+    calib.add_argument(
+        "--calib",
+        type=Path,
+        metavar="FILE",
+        help="calibration file: Middlebury calib.txt, stereodemo JSON, OpenCV YAML / XML (Q or P1, P2), KITTI "
+        "calib_cam_to_cam.txt (recognised by content)",
+    )
     calib.add_argument("--focal", type=float, metavar="PX", help="focal length in pixels")
     calib.add_argument("--baseline", type=float, metavar="M", help="baseline in metres")
     calib.add_argument(

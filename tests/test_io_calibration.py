@@ -93,8 +93,8 @@ class TestReadCalibration:
     def test_raises_for_an_unknown_format_name(self, tmp_path):
         path = tmp_path / "calib.txt"
         path.write_text(SMALL_CALIB)
-        with pytest.raises(ValueError, match=r"format must be one of \('middlebury',\) or None, got 'kitti'"):
-            read_calibration(path, format="kitti")
+        with pytest.raises(ValueError, match=r"format must be one of \('middlebury', .*\) or None, got 'zed'"):
+            read_calibration(path, format="zed")
 
     def test_format_given_reads_without_recognising(self, tmp_path):
         path = tmp_path / "calib.txt"
@@ -193,3 +193,113 @@ def test_point_cloud_from_depth_skips_pixels_without_a_finite_positive_depth():
     points, colors = point_cloud_from_depth(depth, focal=1.0, cx=0.0, cy=0.0)
     np.testing.assert_array_equal(points, [[0.0, 0.0, 1.0], [10.0, 0.0, 2.0]])
     assert colors is None
+
+
+# KITTI 2015's published rectified projections (training/calib_cam_to_cam, a 2011_09_26 drive).
+P_RECT_02 = "7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03"
+P_RECT_03 = "7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 1.728540e+02 2.199936e+00 0 0 1 2.729905e-03"
+KITTI_CAM_TO_CAM = (
+    "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\nS_00: 1.392000e+03 5.120000e+02\n"
+    f"S_rect_02: 1.242000e+03 3.750000e+02\nP_rect_02: {P_RECT_02}\n"
+    f"S_rect_03: 1.242000e+03 3.750000e+02\nP_rect_03: {P_RECT_03}\n"
+)
+
+
+def _stereo_rectify(baseline: float = 0.12, size: tuple[int, int] = (640, 480)):
+    """Q, P1, P2 from cv2.stereoRectify for two identical cameras side by side."""
+    import cv2
+
+    camera = np.array([[600.0, 0, 330], [0, 600.0, 235], [0, 0, 1]])
+    rotation = cv2.Rodrigues(np.array([0.0, 0.01, 0.0]))[0]
+    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(
+        camera, np.zeros(5), camera, np.zeros(5), size, rotation, np.array([[-baseline], [0.0], [0.0]]), alpha=0
+    )
+    return q, p1, p2
+
+
+class TestOtherFormats:
+    def test_the_stereodemo_json(self, tmp_path):
+        path = tmp_path / "stereodemo_calibration.json"
+        path.write_text(
+            '{"width": 640, "height": 480, "baseline_meters": 0.075, "fx": 451.03, "fy": 451.03, '
+            '"cx0": 299.04, "cx1": 301.04, "cy": 255.17, "depth_range": [1.0, 5.0]}'
+        )
+        calib = read_calibration(path)
+        assert (calib.focal, calib.baseline_m, calib.cx, calib.cy) == (451.03, 0.075, 299.04, 255.17)
+        assert calib.doffs == pytest.approx(2.0) and (calib.width, calib.height) == (640, 480)
+        # depth = f B / (d + doffs)
+        assert calib.depth(np.full((480, 640), 20.0))[0, 0] == pytest.approx(451.03 * 0.075 / 22.0, rel=1e-6)
+
+    @pytest.mark.parametrize("suffix", [".yml", ".xml"])
+    @pytest.mark.parametrize("keys", [("Q",), ("P1", "P2")])
+    def test_opencv_filestorage_matches_reproject_image_to_3d(self, tmp_path, suffix, keys):
+        import cv2
+
+        q, p1, p2 = _stereo_rectify()
+        path = tmp_path / f"stereo{suffix}"
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        for key, value in (("Q", q), ("P1", p1), ("P2", p2)):
+            if key in keys:
+                storage.write(key, value)
+        storage.write("width", 640)
+        storage.write("height", 480)
+        storage.release()
+        calib = read_calibration(path)
+        assert calib.baseline_m == pytest.approx(0.12, rel=1e-6)
+        assert (calib.width, calib.height) == (640, 480)
+        disparity = np.random.default_rng(0).uniform(5, 60, (480, 640)).astype(np.float32)
+        expected = cv2.reprojectImageTo3D(disparity, q)[..., 2]  # OpenCV's own depth from Q
+        np.testing.assert_allclose(calib.depth(disparity), expected, rtol=1e-4)
+
+    def test_an_opencv_baseline_in_millimetres_warns(self, tmp_path):
+        import cv2
+
+        q, _, _ = _stereo_rectify(baseline=120.0)
+        path = tmp_path / "stereo.yml"
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        storage.write("Q", q)
+        storage.release()
+        with pytest.warns(UserWarning, match="baseline 120 read as metres"):
+            read_calibration(path)
+
+    def test_an_opencv_file_without_q_or_p1_p2(self, tmp_path):
+        import cv2
+
+        path = tmp_path / "camera.yml"
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        storage.write("K", np.eye(3))
+        storage.release()
+        with pytest.raises(DataFormatError, match="neither a 4x4 Q nor 3x4 P1 and P2"):
+            read_calibration(path)
+
+    def test_kitti_calib_cam_to_cam(self, tmp_path):
+        path = tmp_path / "calib_cam_to_cam.txt"
+        path.write_text(KITTI_CAM_TO_CAM)
+        calib = read_calibration(path)
+        assert calib.focal == pytest.approx(721.5377)
+        # cameras 2 and 3 are 0.532 m apart: (44.857 + 339.524) / 721.54
+        assert calib.baseline_m == pytest.approx((44.85728 + 339.5242) / 721.5377)
+        assert (calib.width, calib.height, calib.doffs) == (1242, 375, 0.0)
+
+    @pytest.mark.parametrize(
+        "name, text, match",
+        [
+            ("c.json", '{"fx": 451, "baseline_meters": 0.075', "not valid JSON"),
+            ("c.json", '{"fx": "a", "cx0": 1, "cy": 1, "baseline_meters": 0.075}', "fx must be numbers"),
+            ("c.json", '{"baseline_meters": 0.075}', "has no fx, cx0, cy"),
+            ("k.txt", "calib_time: x\nP_rect_02: 1 2 3\n", "no 3x4 P_rect_02"),
+            ("k.txt", "calib_time: x\nP_rect_02: a b\n", "P_rect_02 must hold numbers"),
+        ],
+    )
+    def test_broken_files_name_themselves(self, tmp_path, name, text, match):
+        path = tmp_path / name
+        path.write_text(text)
+        with pytest.raises(DataFormatError, match=match):
+            read_calibration(path)
+
+    @pytest.mark.parametrize("seed", range(5))
+    def test_random_bytes_are_a_clear_error(self, tmp_path, seed):
+        path = tmp_path / "calib.bin"
+        path.write_bytes(np.random.default_rng(seed).integers(0, 256, 300, dtype=np.uint8).tobytes())
+        with pytest.raises(DataFormatError, match="calib.bin"):
+            read_calibration(path)

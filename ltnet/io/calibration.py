@@ -11,7 +11,16 @@ file's content. Formats known so far (:data:`CALIBRATION_FORMATS`):
 name        file                                             recognised by
 ==========  ===============================================  ===================================
 middlebury  Middlebury 2014 / ETH3D two-view ``calib.txt``   ``key=value`` lines
+stereodemo  stereodemo / OAK-D ``stereodemo_calibration``    a JSON object with ``fx``,
+            ``.json`` (fx, cx0, cx1, cy, baseline_meters)    ``baseline_meters``
+opencv      OpenCV ``FileStorage`` YAML / XML with ``Q`` or  ``%YAML`` / ``<opencv_storage>``
+            ``P1`` + ``P2`` from ``cv2.stereoRectify``
+kitti       KITTI ``calib_cam_to_cam.txt`` (``P_rect_02``,   ``calib_time:`` / ``P_rect_0N:``
+            ``P_rect_03``, ``S_rect_02``)                    lines
 ==========  ===============================================  ===================================
+
+OpenCV calibrations carry the unit of the calibration target; ltnet reads the baseline as
+metres and warns when it is above :data:`PLAUSIBLE_BASELINE_M` (a target measured in mm).
 
 Adding a format is one reader ``(path) -> Calibration`` and one :class:`CalibrationFormat` entry
 in :data:`CALIBRATION_FORMATS`, whose ``recognises`` looks at the file's first characters.
@@ -38,6 +47,7 @@ __all__ = [
     "CALIBRATION_FORMATS",
     "read_calibration",
     "read_middlebury_calib",
+    "PLAUSIBLE_BASELINE_M",
     "depth_from_disparity",
     "point_cloud_from_depth",
 ]
@@ -314,6 +324,119 @@ def _read_middlebury(path: Path) -> Calibration:
 _MIDDLEBURY_LINE = re.compile(r"^\s*\w+\s*=", re.MULTILINE)
 
 
+def _read_stereodemo(path: Path) -> Calibration:
+    import json
+
+    fn = "read_calibration"
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DataFormatError(f"{fn}: {path} is not valid JSON ({error})") from None
+    missing = [key for key in ("fx", "cx0", "cy", "baseline_meters") if not isinstance(data, dict) or key not in data]
+    if missing:
+        raise DataFormatError(f"{fn}: {path} (stereodemo JSON) has no {', '.join(missing)}")
+    values = {key: data[key] for key in ("fx", "cx0", "cx1", "cy", "baseline_meters", "width", "height") if key in data}
+    bad = [key for key, value in values.items() if not _is_number(value)]
+    if bad:
+        raise DataFormatError(f"{fn}: {path}: {', '.join(bad)} must be numbers")
+    sized = "width" in values and "height" in values
+    return Calibration(
+        focal=float(values["fx"]),
+        baseline_m=float(values["baseline_meters"]),
+        doffs=float(values.get("cx1", values["cx0"])) - float(values["cx0"]),
+        cx=float(values["cx0"]),
+        cy=float(values["cy"]),
+        width=int(values["width"]) if sized else None,
+        height=int(values["height"]) if sized else None,
+        source=str(path),
+    )
+
+
+# Above this an OpenCV baseline read as metres was most likely measured in millimetres.
+PLAUSIBLE_BASELINE_M = 3.0
+
+
+def _read_opencv(path: Path) -> Calibration:
+    import warnings
+
+    import cv2
+
+    fn = "read_calibration"
+    try:
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error as error:
+        raise DataFormatError(f"{fn}: {path} is not a readable OpenCV YAML / XML file ({error.msg})") from None
+
+    def matrix(name: str) -> np.ndarray | None:
+        node = storage.getNode(name)
+        return None if node.empty() else node.mat()
+
+    q, p1, p2 = matrix("Q"), matrix("P1"), matrix("P2")
+    size = [storage.getNode(n).real() if not storage.getNode(n).empty() else None for n in ("width", "height")]
+    storage.release()
+    if q is not None and q.shape == (4, 4):
+        focal, cx, cy = float(q[2, 3]), -float(q[0, 3]), -float(q[1, 3])
+        if q[3, 2] == 0:
+            raise DataFormatError(f"{fn}: {path}: Q[3, 2] (-1 / Tx) is 0: not a stereoRectify Q matrix")
+        tx = -1.0 / float(q[3, 2])
+        baseline, doffs = abs(tx), -float(q[3, 3]) * tx
+    elif p1 is not None and p2 is not None and p1.shape == p2.shape == (3, 4):
+        focal, cx, cy = float(p1[0, 0]), float(p1[0, 2]), float(p1[1, 2])
+        baseline = abs(float(p2[0, 3]) / float(p2[0, 0]) - float(p1[0, 3]) / float(p1[0, 0]))
+        doffs = float(p2[0, 2]) - cx
+    else:
+        raise DataFormatError(f"{fn}: {path} has neither a 4x4 Q nor 3x4 P1 and P2 (cv2.stereoRectify's outputs)")
+    if baseline > PLAUSIBLE_BASELINE_M:
+        warnings.warn(
+            f"{path}: baseline {baseline:g} read as metres; if the calibration target was measured in "
+            "millimetres, give --focal / --baseline in metres instead",
+            stacklevel=3,
+        )
+    sized = all(v is not None and v > 0 for v in size)
+    return Calibration(
+        focal=focal,
+        baseline_m=baseline,
+        doffs=doffs,
+        cx=cx,
+        cy=cy,
+        width=int(size[0]) if sized else None,
+        height=int(size[1]) if sized else None,
+        source=str(path),
+    )
+
+
+def _read_kitti(path: Path) -> Calibration:
+    fn = "read_calibration"
+    values: dict[str, list[float]] = {}
+    for line in path.read_text(errors="replace").splitlines():
+        key, sep, rest = line.partition(":")
+        if not sep or not key.strip().startswith(("P_rect_02", "P_rect_03", "S_rect_02")):
+            continue
+        try:
+            values[key.strip()] = [float(v) for v in rest.split()]
+        except ValueError:
+            raise DataFormatError(f"{fn}: {path}: {key.strip()} must hold numbers") from None
+    for key in ("P_rect_02", "P_rect_03"):
+        if len(values.get(key, [])) != 12:
+            raise DataFormatError(f"{fn}: {path} (KITTI calib_cam_to_cam) has no 3x4 {key}")
+    p2, p3 = (np.array(values[k]).reshape(3, 4) for k in ("P_rect_02", "P_rect_03"))
+    size = values.get("S_rect_02", [])
+    sized = len(size) == 2
+    return Calibration(
+        focal=float(p2[0, 0]),
+        baseline_m=float((p2[0, 3] - p3[0, 3]) / p2[0, 0]),
+        doffs=float(p3[0, 2] - p2[0, 2]),
+        cx=float(p2[0, 2]),
+        cy=float(p2[1, 2]),
+        width=int(size[0]) if sized else None,
+        height=int(size[1]) if sized else None,
+        source=str(path),
+    )
+
+
+_KITTI_LINE = re.compile(r"^(calib_time|P_rect_0\d|S_rect_0\d|K_0\d):", re.MULTILINE)
+
+
 @dataclass(frozen=True)
 class CalibrationFormat:
     """One calibration file format that :func:`read_calibration` knows.
@@ -340,6 +463,24 @@ CALIBRATION_FORMATS: dict[str, CalibrationFormat] = {
             "Middlebury 2014 / ETH3D calib.txt: cam0=[f 0 cx; 0 f cy; 0 0 1], doffs=, baseline= in mm",
             lambda path, head: _MIDDLEBURY_LINE.search(head) is not None,
             _read_middlebury,
+        ),
+        CalibrationFormat(
+            "stereodemo",
+            "stereodemo / OAK-D JSON: fx, cx0, cx1, cy, baseline_meters (width, height)",
+            lambda path, head: head.lstrip().startswith("{") and '"baseline_meters"' in head,
+            _read_stereodemo,
+        ),
+        CalibrationFormat(
+            "opencv",
+            "OpenCV FileStorage YAML / XML from cv2.stereoRectify: Q, or P1 and P2",
+            lambda path, head: head.lstrip().startswith(("%YAML", "<?xml", "<opencv_storage>")),
+            _read_opencv,
+        ),
+        CalibrationFormat(
+            "kitti",
+            "KITTI calib_cam_to_cam.txt: P_rect_02, P_rect_03, S_rect_02",
+            lambda path, head: _KITTI_LINE.search(head) is not None,
+            _read_kitti,
         ),
     )
 }
