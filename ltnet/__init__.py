@@ -38,6 +38,7 @@ _EXPORTS = {
     "read_calibration": "ltnet.io.calibration",
     "depth_from_disparity": "ltnet.io.calibration",
     "write_outputs": "ltnet.io.outputs",
+    "predict_video": "ltnet.io.video",
     "load_demo_pair": "ltnet.io.demo",
     # the network and its weights
     "LTNet": "ltnet.model.ltnet",

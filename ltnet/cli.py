@@ -99,6 +99,13 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "--pairs", type=Path, metavar="LIST", help="text file of pairs, 'LEFT RIGHT' per line (no LEFT RIGHT then)"
     )
     parser.add_argument(
+        "--video",
+        action="store_true",
+        help="LEFT and RIGHT are videos: -o OUT.mp4 gets the colour-mapped disparity video (--save-npy "
+        "[DIR]: one .npy per frame, default OUT_frames/)",
+    )
+    parser.add_argument("--side-by-side", action="store_true", help="with --video: one video, left half | right half")
+    parser.add_argument(
         "-o",
         "--output",
         required=True,
@@ -187,8 +194,29 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     return parser
 
 
+def _check_video_args(args: argparse.Namespace) -> None:
+    from .io.video import VIDEO_SUFFIXES
+
+    if args.demo or args.pairs is not None:
+        raise ValueError("--video takes LEFT RIGHT videos (or one with --side-by-side), not --demo or --pairs")
+    if args.left is None or (args.right is None) != args.side_by_side:
+        raise ValueError("--video needs LEFT.mp4 RIGHT.mp4, or one video with --side-by-side")
+    if args.output.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"with --video, -o must be a video ({', '.join(VIDEO_SUFFIXES)}), got {args.output}")
+    others = [_option(dest) for dest in _FILE_OPTIONS if dest != "save_npy" and getattr(args, dest) is not None]
+    if others or args.min_confidence is not None:
+        extra = ", ".join(others + (["--min-confidence"] if args.min_confidence is not None else []))
+        raise ValueError(f"--video writes the disparity video and --save-npy frames only, not {extra}")
+
+
 def _check_predict_args(args: argparse.Namespace) -> None:
     from .io.pairs import IMAGE_SUFFIXES
+
+    if args.side_by_side and not args.video:
+        raise ValueError("--side-by-side goes with --video")
+    if args.video:
+        _check_video_args(args)
+        return
 
     if args.demo and (args.left or args.right or args.pairs):
         raise ValueError("--demo takes no LEFT RIGHT and no --pairs")
@@ -305,6 +333,8 @@ def run_predict(args: argparse.Namespace) -> int:
     _check_predict_args(args)
     if args.demo:
         return _run_demo(args)
+    if args.video:
+        return _run_video(args)
     if _folder_mode(args):
         return _run_folders(args)
     from .io.pairs import read_pair
@@ -352,6 +382,32 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
         min_confidence=args.min_confidence,
     )
     return disp, seconds, matcher
+
+
+def _run_video(args: argparse.Namespace) -> int:
+    from .io.video import predict_video
+
+    npy_dir = None
+    if args.save_npy is not None:
+        npy_dir = args.output.with_name(args.output.stem + "_frames") if args.save_npy is _DERIVED else args.save_npy
+    matcher = _make_matcher(args)
+    result = predict_video(
+        args.left,
+        args.right,
+        args.output,
+        matcher,
+        side_by_side=args.side_by_side,
+        npy_dir=npy_dir,
+        vmax=float(args.max_disp),
+        progress=not args.quiet,
+    )
+    if not args.quiet:
+        where = f" and {result.frames} .npy in {npy_dir}" if npy_dir is not None else ""
+        print(
+            f"ltnet predict: {result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} frames/s, "
+            f"inference {result.inference_seconds / result.frames:.3f} s/frame); wrote {result.video}{where}"
+        )
+    return EXIT_OK
 
 
 def _folder_mode(args: argparse.Namespace) -> bool:

@@ -32,6 +32,7 @@ TOP_LEVEL = {
     "read_calibration": "ltnet.io.calibration",
     "depth_from_disparity": "ltnet.io.calibration",
     "write_outputs": "ltnet.io.outputs",
+    "predict_video": "ltnet.io.video",
     "load_demo_pair": "ltnet.io.demo",
     "LTNet": "ltnet.model.ltnet",
     "load_model": "ltnet.model.loading",
@@ -93,6 +94,7 @@ IO_NAMES = {
         "check_min_confidence",
         "write_outputs",
     ),
+    "ltnet.io.video": ("VideoResult", "video_frames", "predict_video"),
     "ltnet.io.demo": ("MOTORCYCLE_CALIBRATION", "load_demo_pair"),
 }
 
@@ -130,7 +132,7 @@ class TestTopLevel:
 class TestIo:
     def test_all_lists_every_submodule_name(self):
         expected = [name for names in IO_NAMES.values() for name in names]
-        assert ltnet.io.__all__ == [*expected, "pairs", "calibration", "outputs", "demo"]
+        assert ltnet.io.__all__ == [*expected, "pairs", "calibration", "outputs", "video", "demo"]
 
     @pytest.mark.parametrize("module, name", [(m, n) for m, names in IO_NAMES.items() for n in names])
     def test_each_name_is_the_object_of_its_submodule(self, module, name):

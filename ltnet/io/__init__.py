@@ -3,8 +3,9 @@
 Submodules: :mod:`~ltnet.io.pairs` (reading a pair of images, pairing the files of folders),
 :mod:`~ltnet.io.calibration` (:class:`Calibration`, calibration files, disparity -> depth ->
 points), :mod:`~ltnet.io.outputs` (every output kind: colour PNG, npy, pfm, 16-bit PNG, depth,
-PLY), :mod:`~ltnet.io.demo` (the Motorcycle pair). :func:`ltnet.predict.predict_folder` puts them
-together with a :class:`~ltnet.inference.StereoMatcher`.
+PLY), :mod:`~ltnet.io.video` (stereo video through a matcher), :mod:`~ltnet.io.demo` (the
+Motorcycle pair). :func:`ltnet.predict.predict_folder` puts them together with a
+:class:`~ltnet.inference.StereoMatcher`.
 
 Names are imported on first use: the command line reads :data:`OUTPUT_KINDS` without numpy.
 """
@@ -42,10 +43,13 @@ _EXPORTS = {
     "needs_confidence": ".outputs",
     "check_min_confidence": ".outputs",
     "write_outputs": ".outputs",
+    "VideoResult": ".video",
+    "video_frames": ".video",
+    "predict_video": ".video",
     "MOTORCYCLE_CALIBRATION": ".demo",
     "load_demo_pair": ".demo",
 }
-_SUBMODULES = ("pairs", "calibration", "outputs", "demo")
+_SUBMODULES = ("pairs", "calibration", "outputs", "video", "demo")
 
 __all__ = [*_EXPORTS, *_SUBMODULES]
 
