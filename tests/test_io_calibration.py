@@ -303,3 +303,10 @@ class TestOtherFormats:
         path.write_bytes(np.random.default_rng(seed).integers(0, 256, 300, dtype=np.uint8).tobytes())
         with pytest.raises(DataFormatError, match="calib.bin"):
             read_calibration(path)
+
+
+def test_a_calibration_value_out_of_range_names_the_file(tmp_path):
+    path = tmp_path / "calib.json"
+    path.write_text('{"fx": 451, "cx0": 1, "cy": 1, "baseline_meters": -0.075}')
+    with pytest.raises(DataFormatError, match=r"calib.json \(stereodemo\): Calibration: baseline_m must be > 0"):
+        read_calibration(path)

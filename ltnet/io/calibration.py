@@ -270,7 +270,7 @@ def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
     path = _existing("read_middlebury_calib", path)
     calib: dict[str, Any] = {}
     int_keys = {"width", "height", "ndisp", "isint"}
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(_read_text("read_middlebury_calib", path).splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -305,6 +305,16 @@ def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
     return calib
 
 
+def _read_text(fn: str, path: Path) -> str:
+    """The file as UTF-8 text, or a DataFormatError naming it (a binary file, another encoding)."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise DataFormatError(
+            f"{fn}: {path} is not a text calibration file (byte {error.start} is not UTF-8: {error.reason})"
+        ) from None
+
+
 def _read_middlebury(path: Path) -> Calibration:
     calib = read_middlebury_calib(path)
     sized = "width" in calib and "height" in calib  # both optional in the file
@@ -329,8 +339,8 @@ def _read_stereodemo(path: Path) -> Calibration:
 
     fn = "read_calibration"
     try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        data = json.loads(_read_text(fn, path))
+    except json.JSONDecodeError as error:
         raise DataFormatError(f"{fn}: {path} is not valid JSON ({error})") from None
     missing = [key for key in ("fx", "cx0", "cy", "baseline_meters") if not isinstance(data, dict) or key not in data]
     if missing:
@@ -362,18 +372,20 @@ def _read_opencv(path: Path) -> Calibration:
     import cv2
 
     fn = "read_calibration"
-    try:
-        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as error:
-        raise DataFormatError(f"{fn}: {path} is not a readable OpenCV YAML / XML file ({error.msg})") from None
-
     def matrix(name: str) -> np.ndarray | None:
         node = storage.getNode(name)
         return None if node.empty() else node.mat()
 
-    q, p1, p2 = matrix("Q"), matrix("P1"), matrix("P2")
-    size = [storage.getNode(n).real() if not storage.getNode(n).empty() else None for n in ("width", "height")]
-    storage.release()
+    try:
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        q, p1, p2 = matrix("Q"), matrix("P1"), matrix("P2")
+        size = [storage.getNode(n).real() if not storage.getNode(n).empty() else None for n in ("width", "height")]
+        storage.release()
+    except (cv2.error, SystemError) as error:
+        # OpenCV's parser reports a broken file as cv2.error, or through its Python binding as
+        # SystemError; either way the file is not one it can read.
+        detail = getattr(error, "msg", None) or str(error).splitlines()[0]
+        raise DataFormatError(f"{fn}: {path} is not a readable OpenCV YAML / XML file ({detail})") from None
     if q is not None and q.shape == (4, 4):
         focal, cx, cy = float(q[2, 3]), -float(q[0, 3]), -float(q[1, 3])
         if q[3, 2] == 0:
@@ -486,6 +498,17 @@ CALIBRATION_FORMATS: dict[str, CalibrationFormat] = {
 }
 
 
+def _read_with(fn: str, entry: CalibrationFormat, path: Path) -> Calibration:
+    """``entry.read(path)``; a value the Calibration refuses (NaN, a negative baseline) becomes
+    a DataFormatError that names the file."""
+    try:
+        return entry.read(path)
+    except DataFormatError:
+        raise
+    except (ValueError, TypeError) as error:
+        raise DataFormatError(f"{fn}: {path} ({entry.name}): {error}") from None
+
+
 def read_calibration(path: PathLike, format: str | None = None) -> Calibration:
     """Read a calibration file of any format in :data:`CALIBRATION_FORMATS`.
 
@@ -507,11 +530,11 @@ def read_calibration(path: PathLike, format: str | None = None) -> Calibration:
         raise ValueError(f"{fn}: format must be one of {tuple(CALIBRATION_FORMATS)} or None, got {format!r}")
     path = _existing(fn, path)
     if format is not None:
-        return CALIBRATION_FORMATS[format].read(path)
+        return _read_with(fn, CALIBRATION_FORMATS[format], path)
     with open(path, encoding="utf-8", errors="replace") as file:
         head = file.read(_SNIFF_CHARS)
     for entry in CALIBRATION_FORMATS.values():
         if entry.recognises(path, head):
-            return entry.read(path)
+            return _read_with(fn, entry, path)
     known = "; ".join(f"{entry.name}: {entry.description}" for entry in CALIBRATION_FORMATS.values())
     raise DataFormatError(f"{fn}: {path} is not a calibration file of a known format ({known})")
