@@ -353,12 +353,12 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
     the matcher). ``args.written`` gets the files (kind -> path)."""
     import time
 
-    from .io.outputs import needs_confidence, output_paths, write_outputs
+    from .io.outputs import check_writable, needs_confidence, output_paths, write_outputs
 
     kinds = _output_kinds(args)
     paths = {"png": args.output, **_explicit_paths(args)}
     base = args.output.with_suffix("")
-    output_paths(base, kinds, paths)  # a bad PATH fails before the work
+    check_writable(output_paths(base, kinds, paths).values(), "output")  # a bad PATH fails before the work
     if calibration is not None:
         calibration.for_size(*left.shape[:2])  # so does a calibration of another size
     matcher = _make_matcher(args)

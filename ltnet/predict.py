@@ -21,7 +21,14 @@ from pathlib import Path
 
 from .inference import StereoMatcher
 from .io.calibration import Calibration
-from .io.outputs import DEFAULT_OUTPUTS, check_min_confidence, check_outputs, needs_confidence, write_outputs
+from .io.outputs import (
+    DEFAULT_OUTPUTS,
+    check_min_confidence,
+    check_outputs,
+    check_writable,
+    needs_confidence,
+    write_outputs,
+)
 from .io.pairs import ImagePair, check_pairs, pair_folders, read_pair
 
 __all__ = ["Prediction", "predict_pairs", "predict_folder"]
@@ -61,6 +68,9 @@ def _check(
     pairs = check_pairs(pairs, fn)
     kinds = check_outputs(outputs, calibration, fn=fn)
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise NotADirectoryError(f"{fn}: out_dir {out_dir} is a file, expected a folder")
+    check_writable([out_dir / "probe"], fn)
     inputs = {path.parent.resolve() for pair in pairs for path in (pair.left, pair.right)}
     if out_dir.resolve() in inputs:
         raise ValueError(f"{fn}: out_dir must not be an input folder (its images would be overwritten): {out_dir}")

@@ -85,6 +85,7 @@ IO_NAMES = {
         "DEFAULT_OUTPUTS",
         "DEPTH_SUFFIXES",
         "check_outputs",
+        "check_writable",
         "output_paths",
         "write_npy",
         "write_depth",

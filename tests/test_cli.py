@@ -470,3 +470,27 @@ class TestLayouts:
         (tmp_path / "empty").mkdir()
         assert main(["predict", str(tmp_path / "empty"), "-o", str(tmp_path / "out")]) == 2
         assert "no stereo pairs found" in capsys.readouterr().err
+
+
+class TestEarlyErrors:
+    def test_an_output_under_a_file_fails_before_inference_naming_it(self, tmp_path, ramp, capsys, monkeypatch):
+        left, right = write_pair(tmp_path)
+        blocker = tmp_path / "afile"
+        blocker.write_text("")
+        calls = []
+        monkeypatch.setattr("ltnet.cli._make_matcher", lambda args: calls.append(1))
+        for extra in (
+            ["-o", str(blocker / "d.png")],
+            ["-o", str(tmp_path / "d.png"), "--save-npy", str(blocker / "d.npy")],
+        ):
+            assert main(["predict", str(left), str(right), *extra]) == 2
+            err = capsys.readouterr().err
+            assert f"cannot write {blocker}/d." in err and f"{blocker} is a file, not a folder" in err
+        assert calls == []  # refused before the weights load or inference
+
+    def test_folder_mode_out_dir_that_is_a_file(self, tmp_path, ramp, capsys):
+        write_pair(tmp_path)
+        blocker = tmp_path / "afile"
+        blocker.write_text("")
+        assert main(["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(blocker)]) == 2
+        assert f"out_dir {blocker} is a file" in capsys.readouterr().err

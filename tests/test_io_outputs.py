@@ -45,8 +45,14 @@ PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("
 
 class TestWriteOutputs:
     def test_writes_every_kind_under_its_derived_name(self, tmp_path):
+        confidence = np.full(disparity().shape, 0.5, np.float32)
         files = write_outputs(
-            disparity(), tmp_path / "out" / "pair", tuple(OUTPUT_KINDS), calibration=CALIB, image=image()
+            disparity(),
+            tmp_path / "out" / "pair",
+            tuple(OUTPUT_KINDS),
+            calibration=CALIB,
+            image=image(),
+            confidence=confidence,
         )
         assert {kind: path.name for kind, path in files.items()} == {
             "png": "pair.png",
@@ -55,12 +61,15 @@ class TestWriteOutputs:
             "png16": "pair_disp16.png",
             "depth": "pair_depth.npy",
             "ply": "pair.ply",
+            "confidence": "pair_confidence.png",
+            "confidence_npy": "pair_confidence.npy",
         }
         assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in files.values())
 
     def test_each_kind_reads_back(self, tmp_path):
         disp, rgb = disparity(), image()
-        files = write_outputs(disp, tmp_path / "p", tuple(OUTPUT_KINDS), calibration=CALIB, image=rgb)
+        kinds = tuple(k for k in OUTPUT_KINDS if not k.startswith("confidence"))  # tests/test_confidence.py
+        files = write_outputs(disp, tmp_path / "p", kinds, calibration=CALIB, image=rgb)
         colour = cv2.cvtColor(cv2.imread(str(files["png"]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         np.testing.assert_array_equal(colour, colorize_disparity(disp))
         np.testing.assert_array_equal(np.load(files["npy"]), disp)

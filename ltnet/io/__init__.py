@@ -35,6 +35,7 @@ _EXPORTS = {
     "DEFAULT_OUTPUTS": ".outputs",
     "DEPTH_SUFFIXES": ".outputs",
     "check_outputs": ".outputs",
+    "check_writable": ".outputs",
     "output_paths": ".outputs",
     "write_npy": ".outputs",
     "write_depth": ".outputs",

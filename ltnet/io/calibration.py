@@ -372,6 +372,7 @@ def _read_opencv(path: Path) -> Calibration:
     import cv2
 
     fn = "read_calibration"
+
     def matrix(name: str) -> np.ndarray | None:
         node = storage.getNode(name)
         return None if node.empty() else node.mat()

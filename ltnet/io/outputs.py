@@ -50,6 +50,7 @@ __all__ = [
     "DEFAULT_OUTPUTS",
     "DEPTH_SUFFIXES",
     "check_outputs",
+    "check_writable",
     "output_paths",
     "write_npy",
     "write_depth",
@@ -193,6 +194,24 @@ def output_paths(
     if "depth" in files:
         _depth_suffix(fn, files["depth"])
     return files
+
+
+def check_writable(paths: Iterable[PathLike], fn: str = "check_writable") -> None:
+    """An OSError naming the file and the reason unless every path can be written: its nearest
+    existing ancestor must be a folder we may write in, and the path itself no folder.
+
+    Called before any work, so that a bad output path fails before inference, not after it.
+    """
+    for path in map(Path, paths):
+        if path.is_dir():
+            raise IsADirectoryError(f"{fn}: cannot write {path}: it is a folder; give a file name")
+        ancestor = path.parent
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise NotADirectoryError(f"{fn}: cannot write {path}: {ancestor} is a file, not a folder")
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            raise PermissionError(f"{fn}: cannot write {path}: no permission to write in {ancestor}")
 
 
 def write_npy(path: PathLike, disparity: np.ndarray) -> None:
@@ -349,6 +368,7 @@ def write_outputs(
         "confidence": lambda path: write_confidence_png(path, confidence),
         "confidence_npy": lambda path: write_npy(path, confidence),
     }
+    check_writable(files.values(), fn)
     for path in files.values():
         path.parent.mkdir(parents=True, exist_ok=True)
     for name, path in files.items():
