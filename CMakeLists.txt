@@ -2,7 +2,7 @@
 cmake_minimum_required(VERSION 3.25)
 project(ltnet LANGUAGES CXX)
 
-# torch >= 2.13 headers need C++20.
+# torch >= 2.13's headers need C++20 (whichever older stable ABI they are told to target).
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 if(NOT CMAKE_BUILD_TYPE)
@@ -14,12 +14,14 @@ option(LTNET_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitize
 
 find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
 
-# Torch's paths come from the torch that will load the module. find_package(Torch) is avoided on
+# Torch's paths come from the torch in the build environment. find_package(Torch) is avoided on
 # purpose: with a CUDA build of torch and no CUDA toolkit it stops ("cannot find the CUDA libraries"),
-# and these kernels need only the CPU libraries.
+# and these kernels need only the CPU library. The oldest torch the build must load into comes from
+# build_support/torch_requirement.py (MINIMUM_TORCH).
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -c
-    "import torch, torch.utils.cpp_extension as e; print(','.join(e.include_paths())); print(','.join(e.library_paths())); print(int(torch._C._GLIBCXX_USE_CXX11_ABI)); print(torch.__version__)"
+    "import sys; sys.path.insert(0, sys.argv[1]); import torch_requirement as r, torch, torch.utils.cpp_extension as e; print(','.join(e.include_paths())); print(','.join(e.library_paths())); print(torch.__version__); print(r.MINIMUM_TORCH); print(r.target_version_hex()); print(int(r.satisfies(torch.__version__)))"
+    "${CMAKE_CURRENT_SOURCE_DIR}/build_support"
   OUTPUT_VARIABLE TORCH_INFO
   RESULT_VARIABLE TORCH_INFO_RESULT
   OUTPUT_STRIP_TRAILING_WHITESPACE)
@@ -30,14 +32,21 @@ endif()
 string(REPLACE "\n" ";" TORCH_INFO "${TORCH_INFO}")
 list(GET TORCH_INFO 0 TORCH_INCLUDE_DIRS)
 list(GET TORCH_INFO 1 TORCH_LIBRARY_DIRS)
-list(GET TORCH_INFO 2 TORCH_CXX11_ABI)
-list(GET TORCH_INFO 3 TORCH_VERSION)
+list(GET TORCH_INFO 2 TORCH_VERSION)
+list(GET TORCH_INFO 3 LTNET_TORCH_MINIMUM)
+list(GET TORCH_INFO 4 LTNET_TORCH_TARGET_VERSION)
+list(GET TORCH_INFO 5 TORCH_NEW_ENOUGH)
 string(REPLACE "," ";" TORCH_INCLUDE_DIRS "${TORCH_INCLUDE_DIRS}")
 string(REPLACE "," ";" TORCH_LIBRARY_DIRS "${TORCH_LIBRARY_DIRS}")
-message(STATUS "ltnet: building against torch ${TORCH_VERSION}")
+if(NOT TORCH_NEW_ENOUGH)
+  message(FATAL_ERROR "ltnet: torch ${TORCH_VERSION} is older than ${LTNET_TORCH_MINIMUM}, the oldest release whose "
+                      "stable ABI has what the kernels use. Install torch>=${LTNET_TORCH_MINIMUM}.")
+endif()
+message(STATUS "ltnet: building against torch ${TORCH_VERSION}, stable ABI of torch ${LTNET_TORCH_MINIMUM} "
+               "(TORCH_TARGET_VERSION=${LTNET_TORCH_TARGET_VERSION})")
 
+# The stable C API (aoti_torch_*, torch_* functions) lives in libtorch_cpu; nothing of c10 is linked.
 find_library(TORCH_CPU_LIBRARY torch_cpu PATHS ${TORCH_LIBRARY_DIRS} NO_DEFAULT_PATH REQUIRED)
-find_library(C10_LIBRARY c10 PATHS ${TORCH_LIBRARY_DIRS} NO_DEFAULT_PATH REQUIRED)
 
 # One file per operator family, one registration file.
 Python_add_library(_C MODULE WITH_SOABI
@@ -48,12 +57,14 @@ Python_add_library(_C MODULE WITH_SOABI
   csrc/forward_warp.cpp
 )
 target_include_directories(_C SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
-target_compile_definitions(_C PRIVATE
-  _GLIBCXX_USE_CXX11_ABI=${TORCH_CXX11_ABI}
-  TORCH_EXTENSION_NAME=_C)
-# -fopenmp at compile time only: at::parallel_for then runs on torch's OpenMP pool. Linking a
-# second OpenMP runtime (libgomp from the compiler) beside torch's would give two thread pools.
-target_compile_options(_C PRIVATE -fopenmp -O3 -Wall -Wextra -Wno-unused-parameter)
+# TORCH_TARGET_VERSION: the stable headers offer only what that torch release has, and torch's
+# non-stable headers (ATen, c10) refuse to compile. No _GLIBCXX_USE_CXX11_ABI: only C types
+# (handles, integers, function pointers) cross into libtorch, so the library no longer has to
+# match the std::string layout torch was compiled with.
+target_compile_definitions(_C PRIVATE TORCH_TARGET_VERSION=${LTNET_TORCH_TARGET_VERSION})
+# No -fopenmp: torch::stable::parallel_for runs the tasks on torch's own thread pool, inside
+# libtorch, so this library neither compiles OpenMP regions nor links an OpenMP runtime.
+target_compile_options(_C PRIVATE -O3 -Wall -Wextra -Wno-unused-parameter)
 if(LTNET_NATIVE_ARCH)
   target_compile_options(_C PRIVATE -march=native)
 endif()
@@ -63,13 +74,18 @@ if(LTNET_SANITIZE)
   target_compile_options(_C PRIVATE -fsanitize=address,undefined,float-cast-overflow -fno-omit-frame-pointer -O1)
   target_link_options(_C PRIVATE -fsanitize=address,undefined,float-cast-overflow)
 endif()
-target_link_libraries(_C PRIVATE ${TORCH_CPU_LIBRARY} ${C10_LIBRARY})
+target_link_libraries(_C PRIVATE ${TORCH_CPU_LIBRARY})
+# Hidden by default (torch's stable headers are, too): the library exports PyInit__C only.
+# The installed module finds libtorch_cpu next to it in site-packages (torch is imported first
+# anyway, and then the loaded one is used); the build tree's copy uses the build's torch.
 set_target_properties(_C PROPERTIES
+  CXX_VISIBILITY_PRESET hidden
+  VISIBILITY_INLINES_HIDDEN ON
   BUILD_RPATH "${TORCH_LIBRARY_DIRS}"
-  INSTALL_RPATH "${TORCH_LIBRARY_DIRS}")
+  INSTALL_RPATH "$ORIGIN/../torch/lib")
 
-# import ltnet compares this with the torch it runs with.
+# import ltnet compares the running torch with TORCH_VERSION; TORCH_MINIMUM is the stable ABI targeted.
 file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/_build_info.py"
-  "# Written by CMake at build time.\nTORCH_VERSION = \"${TORCH_VERSION}\"\nNATIVE_ARCH = \"${LTNET_NATIVE_ARCH}\"\nSANITIZE = \"${LTNET_SANITIZE}\"\n")
+  "# Written by CMake at build time.\nTORCH_VERSION = \"${TORCH_VERSION}\"\nTORCH_MINIMUM = \"${LTNET_TORCH_MINIMUM}\"\nNATIVE_ARCH = \"${LTNET_NATIVE_ARCH}\"\nSANITIZE = \"${LTNET_SANITIZE}\"\n")
 install(TARGETS _C LIBRARY DESTINATION ltnet)
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/_build_info.py" DESTINATION ltnet)

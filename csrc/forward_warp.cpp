@@ -1,9 +1,7 @@
 // Scatter-based disparity warp: each source pixel's disparity moves along its row to the other view;
 // the largest disparity wins a collision (the nearer surface occludes the farther one).
-#include <ATen/ATen.h>
-#include <ATen/Dispatch.h>
-#include <ATen/OpMathType.h>
-#include <ATen/Parallel.h>
+#include <torch/csrc/stable/ops.h>
+#include <torch/csrc/stable/tensor.h>
 
 #include <algorithm>
 #include <bit>
@@ -11,6 +9,7 @@
 #include <cstdint>
 #include <limits>
 #include <string>
+#include <string_view>
 #include <tuple>
 #include <vector>
 
@@ -28,19 +27,18 @@ struct WarpMode {
   bool nearest;  // target floor(p + 0.5), else floor(p)
 };
 
-WarpMode parse_mode(c10::string_view to, c10::string_view rounding) {
-  TORCH_CHECK_VALUE(to == "left" || to == "right", kOp, ": to must be \"left\" or \"right\", got \"", std::string(to),
-                    "\"");
-  TORCH_CHECK_VALUE(rounding == "nearest" || rounding == "floor", kOp,
-                    ": rounding must be \"nearest\" or \"floor\", got \"", std::string(rounding), "\"");
+WarpMode parse_mode(std::string_view to, std::string_view rounding) {
+  LTNET_CHECK_VALUE(to == "left" || to == "right", kOp, ": to must be \"left\" or \"right\", got \"", to, "\"");
+  LTNET_CHECK_VALUE(rounding == "nearest" || rounding == "floor", kOp,
+                    ": rounding must be \"nearest\" or \"floor\", got \"", rounding, "\"");
   return {to == "left", rounding == "nearest"};
 }
 
-void check_disp(const at::Tensor& disp) {
+void check_disp(const Tensor& disp) {
   detail::check_rank(kOp, "disp", disp, 4, "(B, 1, H, W)");
-  TORCH_CHECK_VALUE(disp.size(1) == 1, kOp, ": disp must be (B, 1, H, W), got ", detail::shape_string(disp));
+  LTNET_CHECK_VALUE(disp.size(1) == 1, kOp, ": disp must be (B, 1, H, W), got ", detail::shape_string(disp));
   // A key holds ~x in 32 bits (make_key): x <= 2^32 - 2 keeps every key nonzero.
-  TORCH_CHECK_VALUE(disp.size(3) <= kMaxWidth, kOp, ": disp must be at most ", kMaxWidth, " columns wide (W), got ",
+  LTNET_CHECK_VALUE(disp.size(3) <= kMaxWidth, kOp, ": disp must be at most ", kMaxWidth, " columns wide (W), got ",
                     detail::shape_string(disp));
   detail::check_floating(kOp, "disp", disp);
   detail::check_cpu(kOp, "disp", disp);
@@ -144,8 +142,8 @@ void find_winners(const scalar_t* disp_row, int64_t W, WarpMode mode, RowBuffers
 template <typename scalar_t>
 void forward_warp_impl(const scalar_t* __restrict__ disp_ptr, int64_t rows, int64_t W, WarpMode mode,
                        scalar_t* __restrict__ warped_ptr, scalar_t* __restrict__ valid_ptr) {
-  using acc_t = at::opmath_type<scalar_t>;
-  at::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
+  using acc_t = detail::opmath_t<scalar_t>;
+  torch::stable::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
     RowBuffers<acc_t> buffers(W);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t offset = row * W;
@@ -165,8 +163,8 @@ void forward_warp_impl(const scalar_t* __restrict__ disp_ptr, int64_t rows, int6
 template <typename scalar_t>
 void forward_warp_backward_impl(const scalar_t* __restrict__ grad_ptr, const scalar_t* __restrict__ disp_ptr,
                                 int64_t rows, int64_t W, WarpMode mode, scalar_t* __restrict__ grad_disp_ptr) {
-  using acc_t = at::opmath_type<scalar_t>;
-  at::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
+  using acc_t = detail::opmath_t<scalar_t>;
+  torch::stable::parallel_for(0, rows, detail::grain_rows(2 * W), [&](int64_t begin, int64_t end) {
     RowBuffers<acc_t> buffers(W);
     std::vector<scalar_t> grad_row(W + 1);
     for (int64_t row = begin; row < end; ++row) {
@@ -185,37 +183,35 @@ void forward_warp_backward_impl(const scalar_t* __restrict__ grad_ptr, const sca
 
 }  // namespace
 
-std::tuple<at::Tensor, at::Tensor> forward_warp(const at::Tensor& disp_in, c10::string_view to,
-                                                c10::string_view rounding) {
+std::tuple<Tensor, Tensor> forward_warp(const Tensor& disp_in, std::string_view to, std::string_view rounding) {
   check_disp(disp_in);
   const WarpMode mode = parse_mode(to, rounding);
   const int64_t B = disp_in.size(0), H = disp_in.size(2), W = disp_in.size(3);
-  auto options = disp_in.options().memory_format(at::MemoryFormat::Contiguous);
-  auto warped = at::empty({B, 1, H, W}, options);
-  auto valid = at::empty({B, 1, H, W}, options);
+  auto warped = torch::stable::new_empty(disp_in, {B, 1, H, W});
+  auto valid = torch::stable::new_empty(disp_in, {B, 1, H, W});
   if (warped.numel() == 0) return {warped, valid};
-  const auto disp = disp_in.contiguous();
+  const auto disp = torch::stable::contiguous(disp_in);
 
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, disp.scalar_type(), kOp, [&] {
+  LTNET_DISPATCH_FLOATING(disp.scalar_type(), kOp, [&] {
     forward_warp_impl<scalar_t>(disp.const_data_ptr<scalar_t>(), B * H, W, mode, warped.mutable_data_ptr<scalar_t>(),
                                 valid.mutable_data_ptr<scalar_t>());
   });
   return {warped, valid};
 }
 
-at::Tensor forward_warp_backward(const at::Tensor& grad_warped_in, const at::Tensor& disp_in, c10::string_view to,
-                                 c10::string_view rounding) {
+Tensor forward_warp_backward(const Tensor& grad_warped_in, const Tensor& disp_in, std::string_view to,
+                             std::string_view rounding) {
   check_disp(disp_in);
   const WarpMode mode = parse_mode(to, rounding);
-  TORCH_CHECK_VALUE(grad_warped_in.sizes() == disp_in.sizes(), kBackwardOp, ": grad_warped must be ",
+  LTNET_CHECK_VALUE(grad_warped_in.sizes() == disp_in.sizes(), kBackwardOp, ": grad_warped must be ",
                     detail::shape_string(disp_in), ", got ", detail::shape_string(grad_warped_in));
   const int64_t B = disp_in.size(0), H = disp_in.size(2), W = disp_in.size(3);
-  auto grad_disp = at::empty({B, 1, H, W}, disp_in.options().memory_format(at::MemoryFormat::Contiguous));
+  auto grad_disp = torch::stable::new_empty(disp_in, {B, 1, H, W});
   if (grad_disp.numel() == 0) return grad_disp;
-  const auto disp = disp_in.contiguous();
-  const auto grad_warped = grad_warped_in.to(disp.scalar_type()).contiguous();
+  const auto disp = torch::stable::contiguous(disp_in);
+  const auto grad_warped = torch::stable::contiguous(torch::stable::to(grad_warped_in, disp.scalar_type()));
 
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, disp.scalar_type(), kOp, [&] {
+  LTNET_DISPATCH_FLOATING(disp.scalar_type(), kOp, [&] {
     forward_warp_backward_impl<scalar_t>(grad_warped.const_data_ptr<scalar_t>(), disp.const_data_ptr<scalar_t>(), B * H,
                                          W, mode, grad_disp.mutable_data_ptr<scalar_t>());
   });

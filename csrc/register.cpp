@@ -3,8 +3,10 @@
 // ltnet/ops/<op>.py (torch.library.register_autograd and register_fake).
 // The backward ops are private (leading underscore, as torchvision's _roi_align_backward): autograd
 // calls them; they are not part of the public API.
+// Registration goes through the stable ABI (STABLE_TORCH_LIBRARY, boxed kernels), so no C++ type
+// of libtorch crosses into this library.
 #include <Python.h>
-#include <torch/library.h>
+#include <torch/csrc/stable/library.h>
 
 #include <cstdint>
 #include <sstream>
@@ -14,7 +16,7 @@
 
 namespace ltnet::detail {
 
-std::string shape_string(const at::Tensor& t) {
+std::string shape_string(const Tensor& t) {
   std::ostringstream out;
   out << "(";
   for (int64_t i = 0; i < t.dim(); ++i) out << (i ? ", " : "") << t.size(i);
@@ -22,23 +24,57 @@ std::string shape_string(const at::Tensor& t) {
   return out.str();
 }
 
-void check_floating(const char* op, const char* name, const at::Tensor& t) {
+// As torch prints a device ("meta", "cuda:0"); the stable Device has no printer of its own.
+std::string device_string(const Tensor& t) {
+  using torch::headeronly::DeviceType;
+  const auto device = t.device();
+  std::string name;
+  switch (device.type()) {
+    case DeviceType::CPU:
+      name = "cpu";
+      break;
+    case DeviceType::CUDA:
+      name = "cuda";
+      break;
+    case DeviceType::HIP:
+      name = "hip";
+      break;
+    case DeviceType::XPU:
+      name = "xpu";
+      break;
+    case DeviceType::MPS:
+      name = "mps";
+      break;
+    case DeviceType::Meta:
+      name = "meta";
+      break;
+    case DeviceType::MTIA:
+      name = "mtia";
+      break;
+    default:
+      name = "device type " + std::to_string(static_cast<int>(device.type()));
+  }
+  return device.index() >= 0 ? name + ":" + std::to_string(device.index()) : name;
+}
+
+void check_floating(const char* op, const char* name, const Tensor& t) {
+  using torch::headeronly::ScalarType;
   const auto dtype = t.scalar_type();
-  TORCH_CHECK_TYPE(dtype == at::kFloat || dtype == at::kDouble || dtype == at::kBFloat16, op, ": ", name,
-                   " must be float32, float64 or bfloat16, got ", dtype);
+  LTNET_CHECK_TYPE(dtype == ScalarType::Float || dtype == ScalarType::Double || dtype == ScalarType::BFloat16, op, ": ",
+                   name, " must be float32, float64 or bfloat16, got ", dtype);
 }
 
-void check_cpu(const char* op, const char* name, const at::Tensor& t) {
-  TORCH_CHECK(t.device().is_cpu(), op, ": ", name, " must be a CPU tensor for the native kernel, got ", t.device());
+void check_cpu(const char* op, const char* name, const Tensor& t) {
+  LTNET_CHECK(t.is_cpu(), op, ": ", name, " must be a CPU tensor for the native kernel, got ", device_string(t));
 }
 
-void check_rank(const char* op, const char* name, const at::Tensor& t, int64_t rank, const char* expected) {
-  TORCH_CHECK_VALUE(t.dim() == rank, op, ": ", name, " must be ", expected, ", got ", shape_string(t));
+void check_rank(const char* op, const char* name, const Tensor& t, int64_t rank, const char* expected) {
+  LTNET_CHECK_VALUE(t.dim() == rank, op, ": ", name, " must be ", expected, ", got ", shape_string(t));
 }
 
 }  // namespace ltnet::detail
 
-TORCH_LIBRARY(ltnet, m) {
+STABLE_TORCH_LIBRARY(ltnet, m) {
   m.def("correlation_volumes(Tensor feat_left, Tensor feat_right, int max_disp) -> (Tensor, Tensor)");
   m.def(
       "_correlation_volumes_backward(Tensor grad_left, Tensor grad_right, Tensor feat_left, "
@@ -53,19 +89,20 @@ TORCH_LIBRARY(ltnet, m) {
   m.def("_forward_warp_backward(Tensor grad_warped, Tensor disp, str to, str rounding) -> Tensor");
 }
 
-TORCH_LIBRARY_IMPL(ltnet, CPU, m) {
-  m.impl("correlation_volumes", &ltnet::correlation_volumes);
-  m.impl("_correlation_volumes_backward", &ltnet::correlation_volumes_backward);
-  m.impl("geometry_target_volume", &ltnet::geometry_target_volume);
-  m.impl("_geometry_target_volume_backward", &ltnet::geometry_target_volume_backward);
-  m.impl("topk_soft_argmin", &ltnet::topk_soft_argmin);
-  m.impl("_topk_soft_argmin_backward", &ltnet::topk_soft_argmin_backward);
-  m.impl("forward_warp", &ltnet::forward_warp);
-  m.impl("_forward_warp_backward", &ltnet::forward_warp_backward);
+STABLE_TORCH_LIBRARY_IMPL(ltnet, CPU, m) {
+  m.impl("correlation_volumes", TORCH_BOX(&ltnet::correlation_volumes));
+  m.impl("_correlation_volumes_backward", TORCH_BOX(&ltnet::correlation_volumes_backward));
+  m.impl("geometry_target_volume", TORCH_BOX(&ltnet::geometry_target_volume));
+  m.impl("_geometry_target_volume_backward", TORCH_BOX(&ltnet::geometry_target_volume_backward));
+  m.impl("topk_soft_argmin", TORCH_BOX(&ltnet::topk_soft_argmin));
+  m.impl("_topk_soft_argmin_backward", TORCH_BOX(&ltnet::topk_soft_argmin_backward));
+  m.impl("forward_warp", TORCH_BOX(&ltnet::forward_warp));
+  m.impl("_forward_warp_backward", TORCH_BOX(&ltnet::forward_warp_backward));
 }
 
 // `import ltnet._C` loads this library, which runs the registrations above; the module itself is empty.
-extern "C" PyObject* PyInit__C(void) {
+// PyMODINIT_FUNC exports it: everything else in the library has hidden visibility (CMakeLists.txt).
+PyMODINIT_FUNC PyInit__C(void) {
   // Every field spelled out (no methods, slots or state), which also keeps -Wextra quiet.
   static struct PyModuleDef module = {
       PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr, nullptr, nullptr, nullptr, nullptr};

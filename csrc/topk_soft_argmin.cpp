@@ -1,8 +1,6 @@
 // Top-k soft-argmin regression: per pixel, a softmax over the k largest costs, weighted by bin index.
-#include <ATen/ATen.h>
-#include <ATen/Dispatch.h>
-#include <ATen/OpMathType.h>
-#include <ATen/Parallel.h>
+#include <torch/csrc/stable/ops.h>
+#include <torch/csrc/stable/tensor.h>
 
 #include <algorithm>
 #include <cmath>
@@ -143,11 +141,11 @@ inline acc_t soft_argmin(const acc_t* values, const int64_t* bins, int64_t k, ac
   return out;
 }
 
-void check_arguments(const at::Tensor& cost, int64_t k) {
+void check_arguments(const Tensor& cost, int64_t k) {
   detail::check_rank(kOp, "cost", cost, 4, "(B, D, H, W)");
   detail::check_floating(kOp, "cost", cost);
   detail::check_cpu(kOp, "cost", cost);
-  TORCH_CHECK_VALUE(k >= 1 && k <= cost.size(1), kOp, ": k must be in [1, D] = [1, ", cost.size(1), "], got ", k);
+  LTNET_CHECK_VALUE(k >= 1 && k <= cost.size(1), kOp, ": k must be in [1, D] = [1, ", cost.size(1), "], got ", k);
 }
 
 // Sizes of one call: cost (B, D, H, W), out (B, 1, H, W).
@@ -171,10 +169,10 @@ struct RowBuffers {
 template <typename scalar_t>
 void topk_soft_argmin_impl(const scalar_t* __restrict__ cost_ptr, const Sizes& s, int64_t k,
                            scalar_t* __restrict__ out_ptr) {
-  using acc_t = at::opmath_type<scalar_t>;
+  using acc_t = detail::opmath_t<scalar_t>;
   const int64_t D = s.D, H = s.H, W = s.W;
   const bool top2 = k == 2 && top2_bins_exact<acc_t>(D);
-  at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
+  torch::stable::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
     RowBuffers<acc_t> buffers(W, k, top2);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / H, y = row % H;
@@ -201,10 +199,10 @@ void topk_soft_argmin_impl(const scalar_t* __restrict__ cost_ptr, const Sizes& s
 template <typename scalar_t>
 void topk_soft_argmin_backward_impl(const scalar_t* __restrict__ grad_ptr, const scalar_t* __restrict__ cost_ptr,
                                     const Sizes& s, int64_t k, scalar_t* __restrict__ grad_cost_ptr) {
-  using acc_t = at::opmath_type<scalar_t>;
+  using acc_t = detail::opmath_t<scalar_t>;
   const int64_t D = s.D, H = s.H, W = s.W;
   const bool top2 = k == 2 && top2_bins_exact<acc_t>(D);
-  at::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
+  torch::stable::parallel_for(0, s.B * H, detail::grain_rows(W * D), [&](int64_t begin, int64_t end) {
     RowBuffers<acc_t> buffers(W, k, top2);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / H, y = row % H;
@@ -250,32 +248,32 @@ void topk_soft_argmin_backward_impl(const scalar_t* __restrict__ grad_ptr, const
 
 }  // namespace
 
-at::Tensor topk_soft_argmin(const at::Tensor& cost_in, int64_t k) {
+Tensor topk_soft_argmin(const Tensor& cost_in, int64_t k) {
   check_arguments(cost_in, k);
   const int64_t B = cost_in.size(0), D = cost_in.size(1), H = cost_in.size(2), W = cost_in.size(3);
-  auto out = at::empty({B, 1, H, W}, cost_in.options().memory_format(at::MemoryFormat::Contiguous));
+  auto out = torch::stable::new_empty(cost_in, {B, 1, H, W});
   if (out.numel() == 0) return out;
-  const auto cost = cost_in.contiguous();
+  const auto cost = torch::stable::contiguous(cost_in);
 
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, cost.scalar_type(), kOp, [&] {
+  LTNET_DISPATCH_FLOATING(cost.scalar_type(), kOp, [&] {
     topk_soft_argmin_impl<scalar_t>(cost.const_data_ptr<scalar_t>(), {B, D, H, W}, k, out.mutable_data_ptr<scalar_t>());
   });
   return out;
 }
 
-at::Tensor topk_soft_argmin_backward(const at::Tensor& grad_out_in, const at::Tensor& cost_in, int64_t k) {
+Tensor topk_soft_argmin_backward(const Tensor& grad_out_in, const Tensor& cost_in, int64_t k) {
   check_arguments(cost_in, k);
   const int64_t B = cost_in.size(0), D = cost_in.size(1), H = cost_in.size(2), W = cost_in.size(3);
-  TORCH_CHECK_VALUE(grad_out_in.dim() == 4 && grad_out_in.size(0) == B && grad_out_in.size(1) == 1 &&
+  LTNET_CHECK_VALUE(grad_out_in.dim() == 4 && grad_out_in.size(0) == B && grad_out_in.size(1) == 1 &&
                         grad_out_in.size(2) == H && grad_out_in.size(3) == W,
                     kBackwardOp, ": grad_out must be (", B, ", 1, ", H, ", ", W, "), got ",
                     detail::shape_string(grad_out_in));
-  auto grad_cost = at::empty({B, D, H, W}, cost_in.options().memory_format(at::MemoryFormat::Contiguous));
+  auto grad_cost = torch::stable::new_empty(cost_in, {B, D, H, W});
   if (grad_cost.numel() == 0) return grad_cost;
-  const auto cost = cost_in.contiguous();
-  const auto grad_out = grad_out_in.to(cost.scalar_type()).contiguous();
+  const auto cost = torch::stable::contiguous(cost_in);
+  const auto grad_out = torch::stable::contiguous(torch::stable::to(grad_out_in, cost.scalar_type()));
 
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, cost.scalar_type(), kOp, [&] {
+  LTNET_DISPATCH_FLOATING(cost.scalar_type(), kOp, [&] {
     topk_soft_argmin_backward_impl<scalar_t>(grad_out.const_data_ptr<scalar_t>(), cost.const_data_ptr<scalar_t>(),
                                              {B, D, H, W}, k, grad_cost.mutable_data_ptr<scalar_t>());
   });

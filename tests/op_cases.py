@@ -92,6 +92,14 @@ def _as_leaves(samples: list[tuple[str, tuple]], requires_grad: bool) -> list[tu
     return [(name, tuple(leaf(a, requires_grad) for a in args)) for name, args in samples]
 
 
+def native_error(error: type[Exception]) -> type[Exception]:
+    """The exception torch.ops.ltnet.* (the C++ kernel, no wrapper) raises where the wrapper raises
+    `error`, with the same message. The kernels use torch's stable ABI, which has no TypeError of its
+    own: a ValueError arrives as ValueError (std::invalid_argument, which pybind11 translates), a
+    TypeError (a dtype error) as RuntimeError."""
+    return RuntimeError if error is TypeError else error
+
+
 @dataclass(frozen=True)
 class OpCases:
     """The shared cases of one op, and its three entry points (forward, native, backward).
@@ -181,8 +189,9 @@ def _correlation_volumes_thread_inputs() -> tuple:
     return left.requires_grad_(), right.requires_grad_(), 8
 
 
-# (id, make_args, exception, message) for one wrong argument each; the wrapper and the C++ kernel
-# must both raise it (the C++ text uses "Float" where Python says "torch.float32", hence the regexes).
+# (id, make_args, exception, message) for one wrong argument each; the wrapper must raise it and the
+# C++ kernel the same message as native_error(exception) (the C++ text uses "Float" where Python says
+# "torch.float32", hence the regexes).
 _CORRELATION_VOLUMES_BAD_INPUTS = [
     (
         "feat_left_rank_3",

@@ -183,8 +183,9 @@ class TestThreads:
         assert all(torch.equal(a, b) for a, b in zip(here, there))
 
 
-# Runs every bad input through the wrapper, torch.ops.ltnet.* and the backward op, then valid but
-# extreme inputs forward and backward; prints one line per op so a crash shows where it happened.
+# Runs every bad input through the wrapper, torch.ops.ltnet.* and the backward op (these two raise
+# op_cases.native_error of the wrapper's exception), then valid but extreme inputs forward and
+# backward; prints one line per op so a crash shows where it happened.
 # It imports op_cases from its working directory, tests/ (python -c puts the working directory first
 # on sys.path).
 CRASH_SCRIPT = textwrap.dedent(
@@ -205,7 +206,7 @@ CRASH_SCRIPT = textwrap.dedent(
             for case_id, make_args, error, message in bad_inputs:
                 try:
                     call(*make_args())
-                except error:
+                except error if via == "wrapper" else op_cases.native_error(error):
                     pass
                 else:
                     problems.append(f"{op} via {via}: {case_id} did not raise")
@@ -295,21 +296,29 @@ class TestBuild:
 
         assert _build_info.TORCH_VERSION.split("+")[0] == torch.__version__.split("+")[0]
 
-    def test_compiled_module_links_no_openmp_runtime_of_its_own(self):
+    def test_compiled_module_links_no_openmp_runtime_and_no_c10(self):
+        # the stable C API lives in libtorch_cpu; c10's C++ API is not stable and is not used
         needed = _dynamic_entries("NEEDED")
         assert any("torch_cpu" in n for n in needed), needed
-        assert not [n for n in needed if re.search(r"gomp|iomp|libomp", n)], needed
+        assert not [n for n in needed if re.search(r"gomp|iomp|libomp|c10", n)], needed
 
-    def test_compiled_module_uses_openmp_so_parallel_for_runs_on_several_threads(self):
-        # without -fopenmp at::parallel_for silently runs on one thread; with it, the module calls
-        # into torch's OpenMP runtime (GOMP_parallel) without linking one
+    def test_compiled_module_finds_torch_next_to_it_not_where_it_was_built(self):
+        assert _dynamic_entries("RUNPATH") == ["$ORIGIN/../torch/lib"]
+
+    def test_compiled_module_calls_torch_only_through_the_stable_c_api(self):
+        # Every symbol the module takes from torch is a C function of the stable ABI (aoti_torch_*,
+        # torch_*); a C++ symbol of c10, at or torch would tie it to one torch release.
+        # parallel_for is torch's (torch_parallel_for): the tasks run on torch's own thread pool.
         nm = shutil.which("nm")
         if nm is None:
             pytest.skip("nm (binutils) is not installed")
-        symbols = subprocess.run(
-            [nm, "-D", "--undefined-only", _compiled_module()], capture_output=True, text=True, check=True
+        undefined = subprocess.run(
+            [nm, "-D", "-C", "--undefined-only", _compiled_module()], capture_output=True, text=True, check=True
         ).stdout
-        assert re.search(r"\b(GOMP_parallel|__kmpc_fork_call)\b", symbols), "no OpenMP entry point referenced"
+        symbols = [line.split()[-1] for line in undefined.splitlines() if line.strip()]
+        assert "torch_parallel_for" in symbols
+        assert not [s for s in symbols if re.match(r"(c10|at|torch)::", s)], symbols
+        assert not [s for s in symbols if re.search(r"GOMP_|__kmpc_|omp_", s)], symbols
 
 
 def _compiled_module() -> str:

@@ -7,7 +7,7 @@ import math
 import op_cases
 import pytest
 import torch
-from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, native_error, ones
 
 import ltnet.ops
 from ltnet.ops import reference
@@ -212,7 +212,7 @@ class TestCorrelationVolumes:
     @pytest.mark.parametrize("call", [FORWARD, torch.ops.ltnet.correlation_volumes], ids=["wrapper", "torch_ops"])
     def test_raises_naming_the_argument_on_bad_input(self, case, call):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(error if call is FORWARD else native_error(error), match=message):
             call(*make_args())
 
     @pytest.mark.parametrize("max_disp", [2.0, "2", None, True])
@@ -227,5 +227,5 @@ class TestCorrelationVolumes:
     @pytest.mark.parametrize("case", BACKWARD_BAD_INPUTS, ids=[c[0] for c in BACKWARD_BAD_INPUTS])
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(native_error(error), match=message):
             torch.ops.ltnet._correlation_volumes_backward(*make_args())

@@ -11,7 +11,7 @@ import math
 import op_cases
 import pytest
 import torch
-from op_cases import INF, NAN, ones
+from op_cases import INF, NAN, native_error, ones
 
 import ltnet.ops
 from ltnet.ops import reference
@@ -242,7 +242,7 @@ class TestForwardWarp:
     @pytest.mark.parametrize("call", [FORWARD, torch.ops.ltnet.forward_warp], ids=["wrapper", "torch_ops"])
     def test_raises_naming_the_argument_on_bad_input(self, case, call):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(error if call is FORWARD else native_error(error), match=message):
             call(*make_args())
 
     @pytest.mark.parametrize("to", [None, 1, "both"])
@@ -257,7 +257,7 @@ class TestForwardWarp:
     @pytest.mark.parametrize("case", BACKWARD_BAD_INPUTS, ids=[c[0] for c in BACKWARD_BAD_INPUTS])
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(native_error(error), match=message):
             torch.ops.ltnet._forward_warp_backward(*make_args())
 
 

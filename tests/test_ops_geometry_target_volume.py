@@ -5,7 +5,7 @@ from __future__ import annotations
 import op_cases
 import pytest
 import torch
-from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, ones
+from op_cases import BFLOAT16_VS_FLOAT32, NAIVE, native_error, ones
 
 import ltnet.ops
 from ltnet.ops import reference
@@ -153,7 +153,7 @@ class TestGeometryTargetVolume:
     @pytest.mark.parametrize("call", [FORWARD, torch.ops.ltnet.geometry_target_volume], ids=["wrapper", "torch_ops"])
     def test_raises_naming_the_argument_on_bad_input(self, case, call):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(error if call is FORWARD else native_error(error), match=message):
             call(*make_args())
 
     @pytest.mark.parametrize("side", [None, 0, "left "])
@@ -164,5 +164,5 @@ class TestGeometryTargetVolume:
     @pytest.mark.parametrize("case", BACKWARD_BAD_INPUTS, ids=[c[0] for c in BACKWARD_BAD_INPUTS])
     def test_backward_op_raises_on_gradients_that_do_not_fit(self, case):
         _, make_args, error, message = case
-        with pytest.raises(error, match=message):
+        with pytest.raises(native_error(error), match=message):
             torch.ops.ltnet._geometry_target_volume_backward(*make_args())

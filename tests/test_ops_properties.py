@@ -7,7 +7,8 @@ huge, tiny, denormal, signed-zero, NaN and infinite entries). The reference (ltn
 is the specification: results must be NaN exactly where it gives NaN, equal to it bit for bit for
 the target volume and the warp, and within float error elsewhere (one bfloat16 step for bfloat16,
 which both compute in float32 and round once). Illegal arguments must raise ValueError or
-TypeError naming the op and the argument, from the wrapper and from torch.ops.ltnet.* alike.
+TypeError naming the op and the argument from the wrapper, and the same message from
+torch.ops.ltnet.* (a RuntimeError where the wrapper's is a TypeError: op_cases.native_error).
 
 Profiles (HYPOTHESIS_PROFILE=<name>, default "ci"):
     ci    derandomized (a fixed seed per test), 30 examples per test, no deadline: what CI runs;
@@ -25,7 +26,16 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
-from op_cases import DTYPES, INF, NAN, PROPERTY_GRAD_TOLERANCES, PROPERTY_TOLERANCES, detached_leaf, ones
+from op_cases import (
+    DTYPES,
+    INF,
+    NAN,
+    PROPERTY_GRAD_TOLERANCES,
+    PROPERTY_TOLERANCES,
+    detached_leaf,
+    native_error,
+    ones,
+)
 
 import ltnet.ops
 from ltnet.ops import reference
@@ -365,7 +375,7 @@ def _check_raises(op: str, argument: str, error: type, call, args, native: bool 
     with pytest.raises(error, match=pattern):
         call(*args)
     if native:  # the C++ checks, reached without the Python wrapper
-        with pytest.raises(error, match=pattern):
+        with pytest.raises(native_error(error), match=pattern):
             getattr(torch.ops.ltnet, op)(*args)
 
 
