@@ -17,7 +17,7 @@ find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
 # Torch's paths come from the torch in the build environment. find_package(Torch) is avoided on
 # purpose: with a CUDA build of torch and no CUDA toolkit it stops ("cannot find the CUDA libraries"),
 # and these kernels need only the CPU library. The oldest torch the build must load into comes from
-# build_support/torch_requirement.py (MINIMUM_TORCH).
+# build_support/torch_requirement.py (MINIMUM_TORCH, also the wheel's torch>= requirement).
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -c
     "import sys; sys.path.insert(0, sys.argv[1]); import torch_requirement as r, torch, torch.utils.cpp_extension as e; print(','.join(e.include_paths())); print(','.join(e.library_paths())); print(torch.__version__); print(r.MINIMUM_TORCH); print(r.target_version_hex()); print(int(r.satisfies(torch.__version__)))"
@@ -27,7 +27,7 @@ execute_process(
   OUTPUT_STRIP_TRAILING_WHITESPACE)
 if(NOT TORCH_INFO_RESULT EQUAL 0)
   message(FATAL_ERROR "ltnet: could not import torch with ${Python_EXECUTABLE}. Install torch first "
-                      "(pip install torch==2.13.0) or build with build isolation.")
+                      "(pip install 'torch>=2.10'; make install takes torch==2.13.0) or build with build isolation.")
 endif()
 string(REPLACE "\n" ";" TORCH_INFO "${TORCH_INFO}")
 list(GET TORCH_INFO 0 TORCH_INCLUDE_DIRS)
@@ -84,7 +84,7 @@ set_target_properties(_C PROPERTIES
   BUILD_RPATH "${TORCH_LIBRARY_DIRS}"
   INSTALL_RPATH "$ORIGIN/../torch/lib")
 
-# import ltnet compares the running torch with TORCH_VERSION; TORCH_MINIMUM is the stable ABI targeted.
+# import ltnet compares the running torch with TORCH_MINIMUM; TORCH_VERSION says what built it.
 file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/_build_info.py"
   "# Written by CMake at build time.\nTORCH_VERSION = \"${TORCH_VERSION}\"\nTORCH_MINIMUM = \"${LTNET_TORCH_MINIMUM}\"\nNATIVE_ARCH = \"${LTNET_NATIVE_ARCH}\"\nSANITIZE = \"${LTNET_SANITIZE}\"\n")
 install(TARGETS _C LIBRARY DESTINATION ltnet)

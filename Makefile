@@ -11,7 +11,8 @@ SOURCES := pyproject.toml CMakeLists.txt $(wildcard csrc/*.cpp csrc/*.h) build_s
 .PHONY: install demo test bench clean lint format
 
 # Stamp file: rebuilt when the build inputs change. The install is editable (Python edits are live)
-# and built without isolation against the venv's torch, which the metadata then pins.
+# and built without isolation against the venv's torch (the wheel then requires torch>=2.10, not
+# this release: the kernels use torch's stable ABI).
 $(BIN)/.ltnet-installed: $(SOURCES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip

@@ -1,10 +1,10 @@
-"""scikit-build-core metadata provider: pin the runtime torch to the one the kernels build against.
+"""scikit-build-core metadata provider: the wheel requires torch >= MINIMUM_TORCH.
 
-The kernels use only torch's stable ABI, compiled with TORCH_TARGET_VERSION set to MINIMUM_TORCH
-(CMakeLists.txt reads both from here): the oldest release whose stable API has everything the
-kernels call (typed data pointers, parallel_for, new_empty, contiguous and to, string arguments:
-all new in 2.10). The wheel still requires exactly the torch present in the build environment.
-Local version tags (+cpu, +cu128) are dropped: they are not part of a requirement.
+The kernels use only torch's stable ABI (torch/csrc/stable, torch/headeronly) and are compiled with
+TORCH_TARGET_VERSION set to MINIMUM_TORCH (CMakeLists.txt reads both from here), so one build loads
+into every torch release from MINIMUM_TORCH on, whichever torch compiled it. MINIMUM_TORCH is the
+oldest release whose stable API has everything the kernels call (typed data pointers,
+parallel_for, new_empty, contiguous and to, string arguments: all new in 2.10).
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ def target_version_hex(minimum: str = MINIMUM_TORCH) -> str:
     return f"0x{major:02x}{minor:02x}000000000000"
 
 
-def dynamic_metadata(settings: dict[str, Any], project: dict[str, Any]) -> dict[str, list[str]]:
-    import torch
+def requirement(minimum: str = MINIMUM_TORCH) -> str:
+    return f"torch>={minimum}"
 
-    release = torch.__version__.split("+")[0]
+
+def dynamic_metadata(settings: dict[str, Any], project: dict[str, Any]) -> dict[str, list[str]]:
     field = settings.get("field", "dependencies")
-    return {field: [f"torch=={release}", *settings.get("requires", [])]}
+    return {field: [requirement(), *settings.get("requires", [])]}

@@ -9,19 +9,20 @@ The front door::
     ltnet.adapt_to_folder("lefts/", "rights/", "runs/rig")   # fine-tune on them, no ground truth
 
 Names are imported on first use (``import ltnet`` alone does not import torch, so the command
-line starts quickly). ``import ltnet`` does check that the native kernels were built against the
-installed torch release, and raises an ImportError naming both versions when they differ; the
-kernels themselves load with :mod:`ltnet.ops`.
+line starts quickly). ``import ltnet`` does check that the installed torch is new enough for the
+native kernels (they use torch's stable ABI, so any torch from the oldest release they target on
+loads them), and raises an ImportError naming both versions when it is older; the kernels
+themselves load with :mod:`ltnet.ops`.
 """
 
 from __future__ import annotations
 
-from ._extension import check_torch_release as _check_torch_release
+from ._extension import check_torch_version as _check_torch_version
 from ._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
-_check_torch_release()
+_check_torch_version()
 
 # public name -> the module that defines it (imported when the name is first used)
 _EXPORTS = {

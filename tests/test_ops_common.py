@@ -250,31 +250,42 @@ class TestCrashSafety:
 
 
 class TestBuild:
-    def test_load_raises_naming_both_versions_when_built_with_another_torch(self, monkeypatch):
-        monkeypatch.setattr(ltnet._extension, "BUILT_WITH_TORCH", "2.12.0+cpu")
+    def test_load_raises_naming_both_versions_when_torch_is_older_than_the_minimum(self, monkeypatch):
+        monkeypatch.setattr(ltnet._extension, "TORCH_MINIMUM", "99.0")
         with pytest.raises(ImportError) as error:
             ltnet._extension.load()
-        assert "2.12.0+cpu" in str(error.value) and torch.__version__ in str(error.value)
+        assert "torch >= 99.0" in str(error.value) and torch.__version__ in str(error.value)
 
     def test_load_raises_when_the_kernels_are_not_built(self, monkeypatch):
         monkeypatch.setattr(ltnet._extension, "BUILT_WITH_TORCH", None)
         with pytest.raises(ImportError, match="ltnet: the native kernels are not built"):
             ltnet._extension.load()
 
-    def test_load_accepts_the_same_release_with_another_local_tag(self, monkeypatch):
-        release = torch.__version__.split("+")[0]
-        monkeypatch.setattr(ltnet._extension, "BUILT_WITH_TORCH", f"{release}+cu128")
+    @pytest.mark.parametrize("built_with", ["2.10.0+cpu", "2.12.0+cu128", "99.1.0"])
+    def test_load_accepts_kernels_built_with_another_torch(self, monkeypatch, built_with):
+        # the stable ABI: what built the kernels does not matter, only the minimum they target
+        monkeypatch.setattr(ltnet._extension, "BUILT_WITH_TORCH", built_with)
         ltnet._extension.load()
 
+    def test_load_accepts_the_minimum_release_itself(self, monkeypatch):
+        release = ".".join(torch.__version__.split("+")[0].split(".")[:2])
+        monkeypatch.setattr(ltnet._extension, "TORCH_MINIMUM", release)
+        ltnet._extension.load()
+
+    @pytest.mark.parametrize(
+        "minimum, expected", [("99.0", "ImportError:"), ("2.10", "imported")], ids=["too_old", "new_enough"]
+    )
     @pytest.mark.parametrize("module", ["ltnet", "ltnet.ops"])
-    def test_import_fails_in_a_fresh_process_when_built_with_another_torch(self, module):
+    def test_import_in_a_fresh_process_checks_the_minimum_torch(self, module, minimum, expected):
         # `import ltnet` checks the installed torch's release from its metadata (it imports no
-        # torch); `import ltnet.ops` checks again where the kernels load.
+        # torch); `import ltnet.ops` checks again where the kernels load. The torch that built the
+        # kernels (here another release) plays no part.
         script = textwrap.dedent(
             """
             import sys, types
             info = types.ModuleType("ltnet._build_info")
             info.TORCH_VERSION = "2.12.0+cpu"
+            info.TORCH_MINIMUM = "{minimum}"
             sys.modules["ltnet._build_info"] = info
             try:
                 import {module}
@@ -283,18 +294,22 @@ class TestBuild:
             else:
                 print("imported")
             """
-        ).format(module=module)
+        ).format(module=module, minimum=minimum)
         result = subprocess.run(
             [sys.executable, "-c", script], capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S
         )
         assert result.returncode == 0, result.stderr[-3000:]
-        assert result.stdout.startswith("ImportError:"), result.stdout
-        assert "2.12.0+cpu" in result.stdout and torch.__version__ in result.stdout
+        assert result.stdout.startswith(expected), result.stdout
+        if expected == "ImportError:":
+            assert f"torch >= {minimum}" in result.stdout and torch.__version__ in result.stdout
 
-    def test_kernels_were_built_against_the_running_torch(self):
+    def test_build_info_records_the_building_torch_and_a_minimum_the_running_torch_meets(self):
         from ltnet import _build_info
 
-        assert _build_info.TORCH_VERSION.split("+")[0] == torch.__version__.split("+")[0]
+        assert re.match(r"\d+\.\d+\.\d+", _build_info.TORCH_VERSION), _build_info.TORCH_VERSION
+        assert re.fullmatch(r"\d+\.\d+", _build_info.TORCH_MINIMUM), _build_info.TORCH_MINIMUM
+        release = tuple(int(n) for n in torch.__version__.split(".")[:2])
+        assert release >= tuple(int(n) for n in _build_info.TORCH_MINIMUM.split("."))
 
     def test_compiled_module_links_no_openmp_runtime_and_no_c10(self):
         # the stable C API lives in libtorch_cpu; c10's C++ API is not stable and is not used
