@@ -300,8 +300,8 @@ class TestBuild:
         )
         assert result.returncode == 0, result.stderr[-3000:]
         assert result.stdout.startswith(expected), result.stdout
-        if expected == "ImportError:":
-            assert f"torch >= {minimum}" in result.stdout and torch.__version__ in result.stdout
+        if expected == "ImportError:":  # the running torch as its metadata names it (PyPI's has no +cu128)
+            assert f"torch >= {minimum}" in result.stdout and torch.__version__.split("+")[0] in result.stdout
 
     def test_build_info_records_the_building_torch_and_a_minimum_the_running_torch_meets(self):
         from ltnet import _build_info
