@@ -59,3 +59,9 @@ clean:
 .PHONY: test-asan
 test-asan:
 	PYTHON=$(PYTHON) TORCH_VERSION=$(TORCH_VERSION) tools/asan.sh $(ARGS)
+
+# One wheel built against this venv's torch, its operator tests run under several torch releases
+# (TORCH_VERSIONS="..." to choose them); the report is build/abi/report.txt. See tools/test_abi.sh.
+.PHONY: test-abi
+test-abi: install
+	PYTHON=$(PYTHON) BUILD_VENV=$(VENV) tools/test_abi.sh
