@@ -2,6 +2,7 @@
 
     python -m bench.train                                   # 2x256x512 and 2x192x384, fp32 and bf16
     python -m bench.train --sizes 2x192x384 --precisions bf16 --steps 4 --json out.json
+    python -m bench.train --sizes 2x256x512 --precisions bf16 --profile   # + where the time goes
 
 "ours" is the step of ``ltnet train``: a :class:`~ltnet.train.trainer.Trainer` on synthetic data
 (its DataLoader, its objective, its Adam, the fast path the config enables by default). The
@@ -15,6 +16,12 @@ the baseline reuses that batch), forward (network + loss), backward and optimise
 Adam, schedule). "step" is forward + backward + optimiser; the speed-up compares steps. The data
 path is timed on its own too: rendering one batch of synthetic pairs with their training
 transform, in the training process.
+
+``--profile`` adds, per configuration, one profiled step of each (``torch.profiler``, after the
+timed steps) grouped into convolution (forward and backward, oneDNN), BatchNorm, activations,
+copies and casts, ltnet's operators and the rest, and the bound that profile puts on the speed-up:
+the baseline's step divided by the time our step spends in convolution alone, that is the speed-up
+if everything but convolution took no time at all.
 """
 
 from __future__ import annotations
@@ -69,6 +76,41 @@ class PartTimer:
         return {"forward": t1 - t0, "backward": t2 - t1, "optimizer": t3 - t2}
 
 
+# Profile categories, first match wins, on the operator names torch.profiler reports.
+PROFILE_GROUPS = (
+    ("ltnet operators", ("ltnet::",)),
+    ("convolution", ("conv",)),
+    ("batch norm", ("batch_norm",)),
+    ("activation", ("leaky_relu", "relu", "elu", "threshold")),
+    ("copy / cast", ("copy_", "_to_copy", "contiguous", "clone", "to_dense", "reorder")),
+)
+
+
+def _group(name: str) -> str:
+    lowered = name.lower()
+    for group, needles in PROFILE_GROUPS:
+        if any(needle in lowered for needle in needles):
+            return group
+    return "other"
+
+
+def profile_step(timer: PartTimer, batch: Mapping[str, Any]) -> dict[str, Any]:
+    """Self CPU seconds of one step by group, and its ten costliest operators."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        timer(batch)
+    groups: dict[str, float] = {group: 0.0 for group, _ in PROFILE_GROUPS}
+    groups["other"] = 0.0
+    ops = []
+    for event in prof.key_averages():
+        seconds = event.self_cpu_time_total / 1e6
+        groups[_group(event.key)] += seconds
+        ops.append((seconds, event.key))
+    ops.sort(reverse=True)
+    return {"groups": groups, "total_s": sum(groups.values()), "top": [[key, s] for s, key in ops[:10]]}
+
+
 def _trainer(size: str, precision: str, workers: int, out: str) -> Trainer:
     batch, height, width = SIZES[size]
     config = make_config(
@@ -105,7 +147,7 @@ def render_seconds(trainer: Trainer, batches: int) -> float:
     return statistics.median(times)
 
 
-def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]:
+def bench(size: str, precision: str, steps: int, workers: int, profiled: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as out:
         trainer = _trainer(size, precision, workers, out)
         trainer.network.train()
@@ -130,6 +172,9 @@ def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]
             if step:
                 parts["ours"].append(timed_ours)
                 parts["baseline"].append(timed_baseline)
+        profiles = {}
+        if profiled:
+            profiles = {"ours": profile_step(ours, batch), "baseline": profile_step(baseline, batch)}
         render = render_seconds(trainer, 3)
         trainer.close()
     row: dict[str, Any] = {"size": size, "precision": precision, "workers": workers, "steps": steps, "render_s": render}
@@ -141,7 +186,54 @@ def bench(size: str, precision: str, steps: int, workers: int) -> dict[str, Any]
     goal = GOALS.get((size, precision))
     row["goal"] = f"{goal:.1f}x" if goal else "-"
     row["met"] = ("yes" if row["speedup"] >= goal else "no") if goal else "-"
+    if profiles:
+        row["profile"] = profiles
+        ours_profile = profiles["ours"]
+        conv_share = ours_profile["groups"]["convolution"] / ours_profile["total_s"]
+        row["ours_conv_share"] = conv_share
+        row["baseline_conv_share"] = profiles["baseline"]["groups"]["convolution"] / profiles["baseline"]["total_s"]
+        # Amdahl: the step cannot get shorter than its convolutions (oneDNN's, not ours).
+        row["conv_bound"] = row["baseline_step_s"] / (row["ours_step_s"] * conv_share)
     return row
+
+
+def print_profiles(rows: list[dict[str, Any]]) -> None:
+    groups = [group for group, _ in PROFILE_GROUPS] + ["other"]
+    table = []
+    for row in rows:
+        if "profile" not in row:
+            continue
+        for who in ("baseline", "ours"):
+            profiled = row["profile"][who]
+            cells = {"size": row["size"], "precision": row["precision"], "who": who, "total": profiled["total_s"]}
+            cells.update({group: profiled["groups"][group] for group in groups})
+            table.append(cells)
+    if not table:
+        return
+    print("One profiled step, self CPU seconds by group (profiler overhead included):")
+    print_table(
+        table,
+        [("size", "batch", ""), ("precision", "precision", ""), ("who", "", "")]
+        + [(group, group, ".2f") for group in groups]
+        + [("total", "total", ".2f")],
+    )
+    print()
+    print_table(
+        [row for row in rows if "conv_bound" in row],
+        [
+            ("size", "batch", ""),
+            ("precision", "precision", ""),
+            ("ours_conv_share", "ours: convolution share", ".2f"),
+            ("baseline_conv_share", "baseline: convolution share", ".2f"),
+            ("speedup", "speed-up", ".2f"),
+            ("conv_bound", "bound if only convolution were left", ".2f"),
+            ("goal", "goal", ""),
+        ],
+    )
+    for row in rows:
+        if "profile" in row:
+            top = ", ".join(f"{key} {s:.2f}" for key, s in row["profile"]["ours"]["top"])
+            print(f"  ours {row['size']} {row['precision']}, costliest operators (s): {top}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -152,6 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--workers", type=int, default=1, help="DataLoader workers of ours (default 1)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--profile", action="store_true", help="profile one step of each and group its time")
     args = parser.parse_args(argv)
     info = machine_info()
     print(
@@ -164,7 +257,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         for size in args.sizes:
             for precision in args.precisions:
-                row = bench(size, precision, args.steps, args.workers)
+                row = bench(size, precision, args.steps, args.workers, args.profile)
                 rows.append(row)
                 print(
                     f"  {size} {precision}: ours {row['ours_step_s']:.2f} s, baseline {row['baseline_step_s']:.2f} s, "
@@ -205,6 +298,8 @@ def main(argv: list[str] | None = None) -> None:
             ("ours_data_s", "step's wait for data, s", ".3f"),
         ],
     )
+    print()
+    print_profiles(rows)
     write_json(args.json, {"machine": info, "threads": args.threads, "max_disp": MAX_DISP, "rows": rows})
 
 
