@@ -29,6 +29,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", nargs="+", default=list(PAIR_NAMES), choices=PAIR_NAMES)
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--scales", type=float, nargs="+", default=[1.0, 1.25], help="StereoMatcher scales to score (default 1 1.25)"
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     rows = []
@@ -46,7 +49,10 @@ def main(argv: list[str] | None = None) -> None:
         )
 
     matchers = {
-        p: StereoMatcher(args.weights, max_disp=args.max_disp, precision=p, threads=args.threads)
+        f"{p}" if s == 1 else f"{p} scale {s:g}": StereoMatcher(
+            args.weights, max_disp=args.max_disp, precision=p, threads=args.threads, scale=s
+        )
+        for s in args.scales
         for p in ("fp32", "bf16")
     }
     for pair in load_pairs(args.pairs):

@@ -44,12 +44,14 @@ def references(oakd: list) -> dict:
     return out
 
 
-def score_weights(weights, refs: dict, oakd: list, *, max_disp: int = 192, threads=None, bf16: bool = False) -> dict:
+def score_weights(
+    weights, refs: dict, oakd: list, *, max_disp: int = 192, threads=None, bf16: bool = False, scale: float = 1.0
+) -> dict:
     """One row: per-pair EPE / bad-3 (fp32, and bf16 with ``bf16``), the OAK-D proxy, the score."""
     row: dict = {}
     ratios = []
     for precision in ("fp32", "bf16") if bf16 else ("fp32",):
-        matcher = StereoMatcher(weights, max_disp=max_disp, precision=precision, threads=threads)
+        matcher = StereoMatcher(weights, max_disp=max_disp, precision=precision, threads=threads, scale=scale)
         suffix = "" if precision == "fp32" else "_bf16"
         for pair in refs["pairs"]:
             m = score(matcher.compute(pair.left, pair.right), pair)
@@ -71,6 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--oakd", type=Path, default=None, help="a stereodemo oak-d folder")
     parser.add_argument("--bf16", action="store_true", help="also score the pairs in bf16")
     parser.add_argument("--max-disp", type=int, default=192)
+    parser.add_argument("--scale", type=float, default=1.0, help="StereoMatcher's scale (default 1)")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", default=None)
     parser.add_argument("--montage", default=None, help="write the OAK-D montage here")
@@ -84,7 +87,11 @@ def main(argv: list[str] | None = None) -> None:
     rows, columns = [], []
     for weights in args.weights:
         row = {"weights": _label(weights), "path": str(weights)}
-        row.update(score_weights(weights, refs, oakd, max_disp=args.max_disp, threads=args.threads, bf16=args.bf16))
+        row.update(
+            score_weights(
+                weights, refs, oakd, max_disp=args.max_disp, threads=args.threads, bf16=args.bf16, scale=args.scale
+            )
+        )
         if "_oakd_disps" in row:
             columns.append(row.pop("_oakd_disps"))
         rows.append(row)

@@ -140,6 +140,14 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
     model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
     model.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="run the network on the pair resized by S (0.25-4) and bring the disparity back: 1.25 helps "
+        "indoor pairs whose disparities are small against --max-disp, at S*S the time (default: %(default)s)",
+    )
+    model.add_argument(
         "--adapt",
         dest="adapt_steps",
         type=int,
@@ -324,6 +332,7 @@ def _make_matcher(args: argparse.Namespace):
             threads=args.threads,
             adapt_steps=args.adapt_steps,
             adapt_carry=args.adapt_carry,
+            scale=args.scale,
         ),
     )
 

@@ -14,10 +14,12 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections.abc import Iterator
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn as nn
@@ -54,6 +56,8 @@ __all__ = [
 ]
 
 _UINT8_MAX = 255.0
+# StereoMatcher's scale: a quarter to four times the input's size.
+SCALE_RANGE = (0.25, 4.0)
 _UINT16_MAX = 65535.0
 _ACCEPTED_DTYPES = "uint8, uint16, or float16/32/64 in [0, 1]"
 
@@ -128,6 +132,14 @@ def _disparity_and_confidence(network: nn.Module, left: torch.Tensor, right: tor
     return views["disp"], confidence_from_views(views)
 
 
+def _check_scale(scale: Any) -> float:
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)):
+        raise TypeError(f"StereoMatcher: scale must be a number, got {type(scale).__name__}")
+    if not SCALE_RANGE[0] <= float(scale) <= SCALE_RANGE[1]:
+        raise ValueError(f"StereoMatcher: scale must be in [{SCALE_RANGE[0]}, {SCALE_RANGE[1]}], got {scale}")
+    return float(scale)
+
+
 class StereoMatcher:
     """LTNet on numpy images: normalise, pad, run, crop.
 
@@ -162,6 +174,13 @@ class StereoMatcher:
         adapt_carry: for a stream: start each pair's adaptation from the weights the previous
             pair ended with (MADNet's online adaptation) instead of from :attr:`model`;
             :meth:`reset` goes back to :attr:`model`. Default: False.
+        scale: run the network on the pair resized by this factor (bicubic up, area down) and
+            bring the disparity back to the input's size and pixels. Above 1 the network's
+            1/4-resolution cost volume samples the scene more finely: on pairs whose
+            disparities are small against the range (indoor scenes, 10-60 px) 1.25 lowered
+            EPE and bad-3 (``docs/default_weights.md``); on pairs with large disparities it
+            costs accuracy. The network searches ``max_disp * scale`` pixels of the resized
+            pair, and time grows with ``scale ** 2``. Any value in [0.25, 4]. Default: 1.0.
 
     Attributes:
         model: the underlying :class:`ltnet.model.LTNet` (eval mode) with the weights as loaded.
@@ -170,7 +189,9 @@ class StereoMatcher:
             :meth:`reset`.
         trained: False when the model is a random initialisation (no weights given, none shipped).
         max_disp: the range asked for; disparities are clipped to it.
-        network_max_disp: the network's range, ``max_disp`` rounded up to a multiple of 32.
+        network_max_disp: the network's range in the pixels it sees, ``max_disp * scale``
+            rounded up to a multiple of 32.
+        scale: the factor the pair is resized by before the network.
 
     :meth:`compute` calls on one matcher from several Python threads run one after the other
     (they share the input buffers).
@@ -194,6 +215,7 @@ class StereoMatcher:
         optimize: bool = True,
         adapt_steps: int = 0,
         adapt_carry: bool = False,
+        scale: float = 1.0,
     ) -> None:
         if isinstance(max_disp, bool) or not isinstance(max_disp, (int, np.integer)):
             raise TypeError(f"StereoMatcher: max_disp must be an int, got {type(max_disp).__name__}")
@@ -201,9 +223,10 @@ class StereoMatcher:
             raise ValueError(f"StereoMatcher: max_disp must be a positive int (pixels), got {max_disp}")
         self._set_options(precision, threads, optimize)
         self._set_adaptation(adapt_steps, adapt_carry)
+        self.scale = _check_scale(scale)
         self.trained = weights is not None or default_weights_available()
         self.max_disp = int(max_disp)
-        self.network_max_disp = round_up(self.max_disp, DISP_MULTIPLE)
+        self.network_max_disp = round_up(math.ceil(self.max_disp * self.scale), DISP_MULTIPLE)
         self.model = load_model(weights, max_disp=self.network_max_disp)
         self._init_runtime()
 
@@ -237,6 +260,7 @@ class StereoMatcher:
         matcher.max_disp = matcher.network_max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
         matcher._set_options(precision, threads, optimize)
         matcher._set_adaptation(0, False)
+        matcher.scale = 1.0
         matcher.trained = True
         matcher.model = model.eval()
         matcher._init_runtime()
@@ -289,7 +313,8 @@ class StereoMatcher:
     def __repr__(self) -> str:
         return (
             f"StereoMatcher(max_disp={self.max_disp}, precision={self.precision!r}, "
-            f"threads={self.threads}, optimize={self.optimize}, adapt_steps={self.adapt_steps}, trained={self.trained})"
+            f"threads={self.threads}, optimize={self.optimize}, adapt_steps={self.adapt_steps}, "
+            f"scale={self.scale}, trained={self.trained})"
         )
 
     @property
@@ -351,9 +376,11 @@ class StereoMatcher:
             return disp, _cropped(confidence, height, width)
 
     def _clipped(self, disparity: np.ndarray) -> np.ndarray:
-        """``disparity`` clipped to :attr:`max_disp` in place, where the network's range is wider."""
-        if self.max_disp < self.network_max_disp:
-            np.minimum(disparity, np.float32(self.max_disp), out=disparity)
+        """``disparity`` (in the pixels the network saw) clipped in place to :attr:`max_disp`
+        (times :attr:`scale`), where the network's range is wider."""
+        limit = self.max_disp * self.scale
+        if limit < self.network_max_disp:
+            np.minimum(disparity, np.float32(limit), out=disparity)
         return disparity
 
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
@@ -445,6 +472,30 @@ class StereoMatcher:
             raise TypeError(
                 f"StereoMatcher.compute: return_confidence must be a bool, got {type(return_confidence).__name__}"
             )
+        if self.scale == 1.0:
+            return self._compute_rgb(left_rgb, right_rgb, return_confidence)
+        height, width = left_rgb.shape[:2]
+        size = (max(2, round(width * self.scale)), max(2, round(height * self.scale)))
+        resample = cv2.INTER_CUBIC if self.scale > 1 else cv2.INTER_AREA
+        # Bicubic overshoots a little past [0, 1]; the network's normalisation does not mind.
+        outputs = self._compute_rgb(
+            cv2.resize(left_rgb, size, interpolation=resample),
+            cv2.resize(right_rgb, size, interpolation=resample),
+            return_confidence,
+        )
+        disp = outputs[0] if return_confidence else outputs
+        # Back to the input's grid (linear: no value outside its neighbours') and its pixels.
+        disp = cv2.resize(disp, (width, height), interpolation=cv2.INTER_LINEAR) / np.float32(self.scale)
+        np.clip(disp, 0.0, np.float32(self.max_disp), out=disp)
+        if not return_confidence:
+            return disp
+        confidence = np.clip(cv2.resize(outputs[1], (width, height), interpolation=cv2.INTER_LINEAR), 0.0, 1.0)
+        return disp, confidence
+
+    def _compute_rgb(
+        self, left_rgb: np.ndarray, right_rgb: np.ndarray, return_confidence: bool
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """:meth:`compute` on checked (H, W, 3) float32 RGB images, in the network's pixels."""
         if self.adapt_steps:
             return self._compute_adapted(left_rgb, right_rgb, return_confidence)
         height, width = left_rgb.shape[:2]

@@ -85,3 +85,19 @@ def test_bf16_inference_stays_within_0_05_px_epe_of_fp32(pair, request):
             disp = StereoMatcher(max_disp=192, precision=precision).compute(left, right)
         epe[precision] = disparity_metrics(disp, np.nan_to_num(gt), valid=valid)["epe"]
     assert abs(epe["bf16"] - epe["fp32"]) < 0.05, epe
+
+
+@pytest.mark.parametrize("pair", ["motorcycle", "teddy"])
+def test_scale_1_25_lowers_epe_on_the_indoor_pairs(pair, request):
+    # What docs/default_weights.md reports for StereoMatcher(scale=1.25): on pairs whose
+    # disparities are small against the range, the network resolves them better at 1.25x the size.
+    left, right, gt = load_demo_pair() if pair == "motorcycle" else _teddy(request.getfixturevalue("shared_dir"))
+    valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
+    epe = {}
+    for scale in (1.0, 1.25):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PreliminaryWeightsWarning)
+            disp = StereoMatcher(max_disp=192, scale=scale).compute(left, right)
+        assert disp.shape == gt.shape
+        epe[scale] = disparity_metrics(disp, np.nan_to_num(gt), valid=valid)["epe"]
+    assert epe[1.25] < epe[1.0] - 0.1, epe

@@ -474,3 +474,62 @@ class TestOptimizedRuntime:
         clone = copy.deepcopy(probe_matcher)
         assert clone._inputs is None
         assert clone.compute(*rgb_pair()).shape == (H, W)
+
+
+class TestScale:
+    """StereoMatcher(scale=S): the network sees the pair resized by S; disparities come back in
+    the input's pixels, on its grid."""
+
+    @staticmethod
+    def _shifted_pair(shift: int) -> tuple[np.ndarray, np.ndarray]:
+        # A texture of 2x2-pixel grains; the right view is the left one moved by `shift` px.
+        rng = np.random.default_rng(0)
+        grains = (rng.random((96, 160)) * 255).astype(np.uint8)
+        base = np.repeat(np.repeat(grains, 2, axis=0), 2, axis=1)
+        left, right = base[:, :256], base[:, shift : shift + 256]
+        return np.ascontiguousarray(np.dstack([left] * 3)), np.ascontiguousarray(np.dstack([right] * 3))
+
+    @pytest.mark.parametrize("scale", [0.5, 2.0])
+    def test_disparities_come_back_in_the_inputs_pixels(self, scale):
+        # The network sees a 16 px shift as 16 * scale px; the answer must be 16 again, not
+        # 16 * scale (or 16 / scale): a unit mistake is off by 8 px or more.
+        left, right = self._shifted_pair(16)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NoDefaultWeightsWarning)
+            matcher = StereoMatcher(max_disp=64, scale=scale, threads=1)
+        disp, confidence = matcher.compute(left, right, return_confidence=True)
+        assert disp.shape == confidence.shape == left.shape[:2]
+        assert disp.dtype == np.float32 and 0 <= confidence.min() and confidence.max() <= 1
+        assert abs(float(np.median(disp[:, 64:])) - 16) < 2
+
+    @pytest.mark.parametrize("max_disp, scale, network", [(100, 1.5, 160), (192, 1.25, 256), (64, 0.5, 32)])
+    def test_the_network_searches_max_disp_times_scale_and_the_answer_is_clipped_to_max_disp(
+        self, max_disp, scale, network
+    ):
+        matcher = StereoMatcher(max_disp=max_disp, scale=scale)
+        assert (matcher.network_max_disp, matcher.model.max_disp) == (network, network)
+        rng = np.random.default_rng(1)
+        scene = rng.integers(0, 256, (40, 300, 3), dtype=np.uint8)
+        disparity = matcher.compute(scene[:, :200], scene[:, 90:290])  # 90 px, past max_disp 64
+        assert disparity.max() <= max_disp
+
+    def test_scale_1_is_the_plain_path(self, real_matcher):
+        left, right = rgb_pair()
+        plain = real_matcher.compute(left, right)
+        scaled = StereoMatcher(max_disp=MAX_DISP, threads=1, scale=1.0)
+        scaled.model = real_matcher.model
+        np.testing.assert_array_equal(scaled.compute(left, right), plain)
+
+    @pytest.mark.parametrize(
+        "scale, error, match",
+        [
+            ("2", TypeError, "scale must be a number, got str"),
+            (True, TypeError, "scale must be a number"),
+            (0.1, ValueError, r"scale must be in \[0.25, 4.0\], got 0.1"),
+            (5, ValueError, "scale must be in"),
+            (float("nan"), ValueError, "scale must be in"),
+        ],
+    )
+    def test_raises_on_a_bad_scale(self, scale, error, match):
+        with pytest.raises(error, match=match):
+            StereoMatcher(max_disp=32, scale=scale)
