@@ -1,0 +1,113 @@
+"""Where the errors are: EPE and bad-3 by region on the validation pairs, beside StereoSGBM.
+
+    python -m bench.regions                                  # the shipped weights
+    python -m bench.regions --weights runs/x/ema_step_00002600.pt --scale 1.25 --json out.json
+
+Regions, from the ground truth and the left image (each valid pixel in exactly one of the last
+four; "non-occluded" is the union of the last three):
+
+- occluded: a pixel of larger disparity lands on the same right-view column (to the nearest
+  pixel), or the match falls outside the right image;
+- disparity edges: within 2 px of a step in the ground truth (Canny on it), not occluded;
+- low texture: the quarter of the remaining pixels with the least horizontal gradient energy
+  (Sobel, 9x9 box);
+- rest: textured, away from edges and occlusions.
+
+"bad-3 points" is each region's share of the pair's bad-3 percentage: the four add up to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import cv2
+import numpy as np
+
+from ltnet.inference import StereoMatcher
+
+from ._timing import machine_info, print_table, write_json
+from .validation import PAIR_NAMES, ValidationPair, load_pairs, sgbm_reference
+
+REGIONS = ("occluded", "disparity edges", "low texture", "rest")
+
+
+def occluded_from_ground_truth(gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Pixels whose right-view column (x - d, rounded) is taken by a pixel of larger disparity,
+    or lies left of the image."""
+    H, W = gt.shape
+    occluded = np.zeros((H, W), dtype=bool)
+    columns = np.rint(np.arange(W)[None, :] - gt).astype(np.int64)
+    for y in range(H):
+        taken = np.zeros(W, dtype=bool)
+        for x in np.argsort(-gt[y], kind="stable"):  # nearest first: they win the column
+            if not valid[y, x]:
+                continue
+            c = columns[y, x]
+            if c < 0 or c >= W or taken[c]:
+                occluded[y, x] = True
+            else:
+                taken[c] = True
+    return occluded
+
+
+def region_masks(pair: ValidationPair) -> dict[str, np.ndarray]:
+    valid = pair.valid
+    occluded = valid & occluded_from_ground_truth(pair.gt, valid)
+    steps = cv2.Canny((np.clip(pair.gt, 0, 127.5) * 2).astype(np.uint8), 5, 10) > 0
+    edges = valid & ~occluded & (cv2.dilate(steps.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    grey = cv2.cvtColor(pair.left, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    energy = cv2.blur(np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)), (9, 9))
+    remaining = valid & ~occluded & ~edges
+    low = remaining & (energy < np.percentile(energy[remaining], 25))
+    return {"occluded": occluded, "disparity edges": edges, "low texture": low, "rest": remaining & ~low}
+
+
+def region_rows(pair: ValidationPair, disps: dict[str, np.ndarray]) -> list[dict]:
+    masks = region_masks(pair)
+    total = int(pair.valid.sum())
+    rows = []
+    for name, mask in {"all": pair.valid, "non-occluded": pair.valid & ~masks["occluded"], **masks}.items():
+        row = {"pair": pair.name, "region": name, "share": 100.0 * mask.sum() / total}
+        for method, disp in disps.items():
+            error = np.abs(disp - pair.gt)[mask]
+            row[f"{method}_epe"] = float(error.mean()) if error.size else float("nan")
+            row[f"{method}_bad3"] = 100.0 * float((error > 3).mean()) if error.size else float("nan")
+            row[f"{method}_points"] = 100.0 * float((error > 3).sum()) / total
+        rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
+    parser.add_argument("--pairs", nargs="+", default=["motorcycle", "teddy"], choices=PAIR_NAMES)
+    parser.add_argument("--max-disp", type=int, default=192)
+    parser.add_argument("--scale", type=float, default=1.0, help="StereoMatcher's scale (default 1)")
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    matcher = StereoMatcher(args.weights, max_disp=args.max_disp, threads=args.threads, scale=args.scale)
+    rows = []
+    for pair in load_pairs(args.pairs):
+        disps = {"ltnet": matcher.compute(pair.left, pair.right), "sgbm": sgbm_reference(pair)}
+        rows += region_rows(pair, disps)
+    print(f"weights {args.weights or 'default'}, max_disp {args.max_disp}, scale {args.scale}")
+    print_table(
+        rows,
+        [
+            ("pair", "pair", ""),
+            ("region", "region", ""),
+            ("share", "pixels %", ".1f"),
+            ("ltnet_epe", "LTNet EPE", ".2f"),
+            ("ltnet_bad3", "bad-3 %", ".1f"),
+            ("sgbm_epe", "SGBM EPE", ".2f"),
+            ("sgbm_bad3", "bad-3 %", ".1f"),
+            ("ltnet_points", "bad-3 points LTNet", ".2f"),
+            ("sgbm_points", "SGBM", ".2f"),
+        ],
+    )
+    write_json(args.json, {"machine": machine_info(), "weights": args.weights, "scale": args.scale, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
