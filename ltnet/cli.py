@@ -29,7 +29,8 @@ from typing import Any
 
 from .exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
-from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE
+from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE
+from .precision import INFERENCE_PRECISIONS
 
 __all__ = [
     "SUBCOMMANDS",
@@ -134,9 +135,10 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
     model.add_argument(
         "--precision",
-        choices=PRECISIONS,
-        default="fp32",
-        help="bf16 runs under CPU autocast (default: %(default)s)",
+        choices=INFERENCE_PRECISIONS,
+        default="auto",
+        help="bf16 runs under CPU autocast; auto: bf16 where the CPU has AMX or AVX512-BF16, else fp32 "
+        "(`ltnet info` says which) (default: %(default)s)",
     )
     model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
     model.add_argument(
@@ -525,6 +527,7 @@ def run_info(args: argparse.Namespace) -> int:
         "cpu": "cpu",
         "cpu_capability": "cpu capability",
         "cpu_flags": "cpu flags",
+        "auto_precision": "precision auto",
     }
     width = max(map(len, labels.values()))
     for key, label in labels.items():

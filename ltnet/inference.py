@@ -43,6 +43,7 @@ from .model.loading import (
     default_weights_available,
     load_model,
 )
+from .precision import INFERENCE_PRECISIONS, resolve_precision
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -155,10 +156,12 @@ class StereoMatcher:
         max_disp: disparity search range in pixels, any int >= 1. The network runs at the next
             multiple of 32 (:attr:`network_max_disp`) and the disparities are clipped to
             ``max_disp``. Default: 192.
-        precision: "fp32", or "bf16" to run under ``torch.autocast("cpu", dtype=torch.bfloat16)``
-            (faster on CPUs with AMX / AVX512-BF16, emulated and slower elsewhere; bf16 keeps 8
-            significant bits, so expect disparities to move by a fraction of a pixel).
-            Default: "fp32".
+        precision: "auto", "fp32", or "bf16" to run under ``torch.autocast("cpu",
+            dtype=torch.bfloat16)`` (faster on CPUs with AMX / AVX512-BF16, emulated and slower
+            elsewhere; bf16 keeps 8 significant bits, so disparities move by a fraction of a
+            pixel: within 0.05 px EPE of fp32 on the validation pairs). "auto" picks bf16 where
+            the CPU runs it natively and fp32 elsewhere (:func:`ltnet.precision.resolve_precision`;
+            ``ltnet info`` says what it picks here). Default: "auto".
         threads: torch intra-op threads for each :meth:`compute` call; the caller's setting is
             restored afterwards. None keeps whatever the process uses. Note that
             ``torch.set_num_threads`` is process-wide: do not run matchers with different
@@ -188,6 +191,8 @@ class StereoMatcher:
             optimised copy at the next call; after changing the model's weights in place, call
             :meth:`reset`.
         trained: False when the model is a random initialisation (no weights given, none shipped).
+        precision: the precision that runs, "fp32" or "bf16" ("auto" resolved at construction).
+        precision_reason: why: "asked for", or what "auto" found on this CPU.
         max_disp: the range asked for; disparities are clipped to it.
         network_max_disp: the network's range in the pixels it sees, ``max_disp * scale``
             rounded up to a multiple of 32.
@@ -210,7 +215,7 @@ class StereoMatcher:
         weights: WeightsLike = None,
         *,
         max_disp: int = DEFAULT_MAX_DISP,
-        precision: str = "fp32",
+        precision: str = "auto",
         threads: int | None = None,
         optimize: bool = True,
         adapt_steps: int = 0,
@@ -236,7 +241,7 @@ class StereoMatcher:
         model: nn.Module,
         *,
         max_disp: int | None = None,
-        precision: str = "fp32",
+        precision: str = "auto",
         threads: int | None = None,
         optimize: bool = True,
     ) -> StereoMatcher:
@@ -267,8 +272,8 @@ class StereoMatcher:
         return matcher
 
     def _set_options(self, precision: str, threads: int | None, optimize: bool) -> None:
-        if precision not in PRECISIONS:
-            raise ValueError(f"StereoMatcher: precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision not in INFERENCE_PRECISIONS:
+            raise ValueError(f"StereoMatcher: precision must be one of {INFERENCE_PRECISIONS}, got {precision!r}")
         if threads is not None:
             if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
                 raise TypeError(f"StereoMatcher: threads must be an int or None, got {type(threads).__name__}")
@@ -277,7 +282,8 @@ class StereoMatcher:
             threads = int(threads)
         if not isinstance(optimize, bool):
             raise TypeError(f"StereoMatcher: optimize must be a bool, got {type(optimize).__name__}")
-        self.precision = precision
+        # The precision that runs ("auto" resolved), and why it was chosen.
+        self.precision, self.precision_reason = resolve_precision(precision)
         self.threads = threads
         self.optimize = optimize
 

@@ -7,6 +7,7 @@ import platform
 import torch
 
 from .model.loading import default_weights_available
+from .precision import resolve_precision
 
 __all__ = ["runtime_info"]
 
@@ -50,7 +51,8 @@ def runtime_info() -> dict[str, str]:
 
     Returns:
         dict of printable values: ``ltnet``, ``torch``, ``built_with_torch``, ``native_kernels``,
-        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability``, ``cpu_flags``.
+        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability``, ``cpu_flags``,
+        ``auto_precision`` (what ``precision="auto"`` runs here, and why).
     """
     import ltnet
 
@@ -75,4 +77,5 @@ def runtime_info() -> dict[str, str]:
         "cpu": cpu_model or platform.processor() or platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpu_flags": " ".join(flags) if flags else "unknown",
+        "auto_precision": "{} ({})".format(*resolve_precision("auto")),
     }

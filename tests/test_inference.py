@@ -77,14 +77,14 @@ def rgb_pair(height: int = H, width: int = W, seed: int = 0) -> tuple[np.ndarray
 
 @pytest.fixture
 def probe_matcher() -> StereoMatcher:
-    return StereoMatcher.from_model(Probe())
+    return StereoMatcher.from_model(Probe(), precision="fp32")  # "auto" would be bf16 on AMX CPUs
 
 
 @pytest.fixture(scope="module")
 def real_matcher() -> StereoMatcher:
     with warnings.catch_warnings():  # the default weights, or the seeded random init if none ship
         warnings.simplefilter("ignore", NoDefaultWeightsWarning)
-        return StereoMatcher(max_disp=MAX_DISP, threads=1)  # tiny images: 1 thread is fastest
+        return StereoMatcher(max_disp=MAX_DISP, threads=1, precision="fp32")  # tiny images: 1 thread is fastest
 
 
 class TestCompute:
@@ -255,7 +255,7 @@ class TestComputeErrors:
             StereoMatcher(max_disp=max_disp)
 
     def test_raises_on_unknown_precision(self):
-        with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16'\), got 'fp16'"):
+        with pytest.raises(ValueError, match=r"precision must be one of \('auto', 'fp32', 'bf16'\), got 'fp16'"):
             StereoMatcher.from_model(Probe(), precision="fp16")
 
     @pytest.mark.parametrize("threads, error", [(0, ValueError), (-1, ValueError), ("2", TypeError), (1.5, TypeError)])
@@ -399,7 +399,7 @@ class TestOptimizedRuntime:
         assert network is real_matcher.network  # built once
 
     def test_optimised_and_plain_give_the_same_disparity(self, real_matcher):
-        plain = StereoMatcher.from_model(real_matcher.model, threads=1, optimize=False)
+        plain = StereoMatcher.from_model(real_matcher.model, threads=1, optimize=False, precision="fp32")
         assert plain.network is plain.model
         left, right = rgb_pair()
         np.testing.assert_allclose(real_matcher.compute(left, right), plain.compute(left, right), rtol=0, atol=1e-3)
@@ -407,7 +407,7 @@ class TestOptimizedRuntime:
     def test_rebuilds_the_network_when_its_sources_change(self):
         from ltnet.model.layers import BasicConv
 
-        matcher = StereoMatcher.from_model(BasicConv(16, 16, 3, 1, 1), max_disp=MAX_DISP)
+        matcher = StereoMatcher.from_model(BasicConv(16, 16, 3, 1, 1), max_disp=MAX_DISP, precision="fp32")
         fp32 = matcher.network
         assert fp32 is not matcher.model and not fp32.use_bn and matcher.model.use_bn
         matcher.precision = "bf16"
@@ -516,7 +516,7 @@ class TestScale:
     def test_scale_1_is_the_plain_path(self, real_matcher):
         left, right = rgb_pair()
         plain = real_matcher.compute(left, right)
-        scaled = StereoMatcher(max_disp=MAX_DISP, threads=1, scale=1.0)
+        scaled = StereoMatcher(max_disp=MAX_DISP, threads=1, scale=1.0, precision="fp32")
         scaled.model = real_matcher.model
         np.testing.assert_array_equal(scaled.compute(left, right), plain)
 
