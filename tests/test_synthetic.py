@@ -540,6 +540,40 @@ class TestV2Elements:
         assert pair["left"].std() > 0.01
 
 
+class TestV2Supersampling:
+    """supersample_prob: scenes rendered larger and area-averaged down, as a camera integrates."""
+
+    @pytest.mark.parametrize("layout", scenes.LAYOUTS)
+    def test_both_views_agree_with_the_ground_truth_but_at_mixed_edge_pixels(self, layout):
+        generator = _v2(layout=layout, supersample_prob=1.0, supersample=(2.0, 2.0))
+        for seed in V2_SEEDS[:2]:
+            pair = generator.generate(seed)
+            assert pair["left"].shape == (256, 512, 3) and pair["disp"].shape == (256, 512)
+            assert pair["nocc"].dtype == bool and pair["layer"].dtype == np.int16
+            assert 0 <= pair["disp"].min() and pair["disp"].max() < 192
+            for view in ("left", "right"):
+                error = _warp_error(pair, view)
+                # Measured on 2 seeds of each layout: mean <= 0.012, 90th percentile <= 0.022
+                # (as without supersampling), 99th <= 0.19: the pixels that straddle a depth
+                # step mix two surfaces, in different proportions in the two views.
+                assert error.mean() < 0.02 and np.percentile(error, 90) < 0.05, (view, error.mean())
+                assert np.percentile(error, 99) < 0.3
+
+    def test_disparities_come_down_with_the_image(self):
+        # The same scene drawn at 2x: its largest disparity is still below max_disp, and the
+        # nearest surfaces keep their share of the range (the scene is drawn for the larger size).
+        plain = _v2(layout="indoor").generate(5)
+        supersampled = _v2(layout="indoor", supersample_prob=1.0, supersample=(2.0, 2.0)).generate(5)
+        for pair in (plain, supersampled):
+            assert pair["disp"].max() < 192 and np.percentile(pair["disp"], 99) > 192 * 0.2
+
+    def test_probability_zero_draws_nothing_so_scenes_are_unchanged(self):
+        one = _v2(supersample_prob=0.0, supersample=(1.0, 1.0)).generate(7)
+        other = _v2(supersample_prob=0.0, supersample=(2.0, 3.0)).generate(7)
+        for key in one:
+            np.testing.assert_array_equal(one[key], other[key])
+
+
 class TestV2Reproducibility:
     def test_same_seed_gives_the_same_pair(self, v2_pairs):
         again = _v2(layout="indoor").generate(V2_SEEDS[0])
@@ -598,6 +632,8 @@ class TestV2Config:
             ({"white_balance": -0.1}, "white_balance must be"),
             ({"jpeg_quality": (50, 101)}, "jpeg_quality must be"),
             ({"num_objects": (5, 2)}, "num_objects must be"),
+            ({"supersample": (0.5, 2.0)}, "supersample must be"),
+            ({"supersample_prob": 1.5}, "supersample_prob must be"),
         ],
     )
     def test_config_rejects_bad_values(self, overrides, match):

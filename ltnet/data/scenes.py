@@ -43,7 +43,7 @@ import copy
 import functools
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -2029,6 +2029,30 @@ def _camera_effects(
     return out
 
 
+def _downsampled(out: dict[str, np.ndarray], height: int, width: int) -> dict[str, np.ndarray]:
+    """A render brought down to height x width: colours area-averaged, ground truth (disparity,
+    occlusion, layer ids) at each output pixel's centre, disparities in output pixels."""
+    size = (width, height)
+    factor = np.float32(width / out["disp"].shape[1])
+    small = {}
+    for key, value in out.items():
+        if value.ndim == 3:  # colours
+            small[key] = cv2.resize(value, size, interpolation=cv2.INTER_AREA)
+        else:
+            mask = value.dtype == np.bool_
+            source = value.astype(np.uint8) if mask else value
+            picked = cv2.resize(source, size, interpolation=cv2.INTER_NEAREST_EXACT)
+            small[key] = picked.astype(bool) if mask else picked
+    for key in ("disp", "disp_right"):
+        # On a smooth surface the area average is the disparity at the pixel's centre; where the
+        # pixel straddles a depth step it would be a value of neither surface, so the nearest
+        # render pixel's is kept there.
+        averaged = cv2.resize(out[key], size, interpolation=cv2.INTER_AREA)
+        smooth = np.abs(averaged - small[key]) < np.float32(0.5)
+        small[key] = np.where(smooth, averaged, small[key]) * factor
+    return small
+
+
 def _grey(image: np.ndarray) -> np.ndarray:
     luma = image @ np.array([0.299, 0.587, 0.114], np.float32)
     return np.repeat(luma[..., None], 3, 2)
@@ -2038,8 +2062,17 @@ def generate(
     config: SyntheticConfig, rng: np.random.Generator, natural: Sequence[Texture] = ()
 ) -> dict[str, np.ndarray]:
     """One v2 pair in the output format of :meth:`ltnet.data.synthetic.SyntheticStereo.generate`."""
-    scene = build_scene(config, rng, natural)
-    out = render(scene)
+    factor = 1.0
+    if config.supersample_prob > 0 and rng.random() < config.supersample_prob:
+        factor = float(rng.uniform(*config.supersample))
+    if factor > 1.0:
+        H, W = round(config.height * factor), round(config.width * factor)
+        large = replace(config, height=H, width=W, max_disp=config.max_disp * W / config.width)
+        scene = build_scene(large, rng, natural)
+        out = _downsampled(render(scene), config.height, config.width)
+    else:
+        scene = build_scene(config, rng, natural)
+        out = render(scene)
     grey = rng.random() < config.grey_prob
     extras = (out.pop("left_extra"), out.pop("right_extra"))
     if grey:
@@ -2052,7 +2085,9 @@ def generate(
     vignette = None
     if strength > 0:
         yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
-        r2 = ((xx - scene.camera.cx) ** 2 + (yy - scene.camera.cy) ** 2) / np.float32((W / 2) ** 2 + (H / 2) ** 2)
+        # The optical centre in output pixels (the scene may have been rendered larger).
+        cx, cy = scene.camera.cx * W / scene.camera.width, scene.camera.cy * H / scene.camera.height
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / np.float32((W / 2) ** 2 + (H / 2) ** 2)
     for name, extra in zip(("left", "right"), extras):
         image = out[f"{name}_clean"] + extra
         if grey:

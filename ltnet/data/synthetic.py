@@ -131,6 +131,12 @@ class SyntheticConfig:
         white_balance: standard deviation of the per-view, per-channel log gain.
         jpeg_prob: probability that a view is JPEG-compressed.
         jpeg_quality: (low, high) JPEG quality.
+        supersample_prob: probability that a scene is rendered larger and area-averaged down to
+            H x W, as a camera's pixels integrate light: edges become mixed pixels and textures
+            lose their aliasing. The ground truth is the disparity at each output pixel's centre
+            (the nearest render pixel), divided by the factor. 0 (the default) draws nothing
+            from the random stream, so scenes stay those of earlier releases.
+        supersample: (low, high) render-size factor when a scene is supersampled, >= 1.
     """
 
     height: int = 256
@@ -166,6 +172,8 @@ class SyntheticConfig:
     white_balance: float = 0.05
     jpeg_prob: float = 0.4
     jpeg_quality: tuple[int, int] = (60, 95)
+    supersample_prob: float = 0.0
+    supersample: tuple[float, float] = (1.5, 2.5)
 
     def __post_init__(self) -> None:
         # --dataset-arg gives TOML arrays as lists; keep the config hashable and comparable.
@@ -229,7 +237,7 @@ class SyntheticConfig:
         ordered("texture_density")
         if self.texture_density[0] <= 0:
             fail("texture_density", "(low, high) with 0 < low <= high")
-        for name in ("grey_prob", "jpeg_prob", "natural_prob", "blur_prob"):
+        for name in ("grey_prob", "jpeg_prob", "natural_prob", "blur_prob", "supersample_prob"):
             if not 0 <= getattr(self, name) <= 1:
                 fail(name, "a probability in [0, 1]")
         ordered("vignetting")
@@ -240,6 +248,7 @@ class SyntheticConfig:
         ordered("jpeg_quality", 1)
         if self.jpeg_quality[1] > 100:
             fail("jpeg_quality", "(low, high) with 1 <= low <= high <= 100")
+        ordered("supersample", 1.0)
 
 
 @functools.lru_cache(maxsize=1)
