@@ -9,12 +9,19 @@ mode, no inference optimisations. Each row is one configuration at one size and 
 "speedup" is baseline time / row time measured in the same run. GFLOP/s counts the convolutions
 and matmuls (torch.utils.flop_counter, 2 FLOPs per multiply-add) over the measured time.
 Random weights: latency does not depend on them.
+
+The "compiled" rows are the optimised network through ``torch.compile`` (inductor, freezing,
+``dynamic=False``), compiled afresh for each size and thread count; "first call s" is that compile
+plus one run, warm or cold depending on what inductor's on-disk cache already holds
+(``--no-compile`` skips them). They measure a lever, not what StereoMatcher runs: on the 2-core
+AMX machine they were no faster than the optimised eager network (docs/latency.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import time
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -34,21 +41,24 @@ def _optimizer():
     return optimize_for_inference
 
 
-def configurations(max_disp: int) -> dict:
-    """name -> (model, precision)."""
+def configurations(max_disp: int, compiled: bool = True) -> dict:
+    """name -> (model, precision, compile it)."""
     torch.manual_seed(0)
     baseline = LTNet(max_disp=max_disp, reference_ops=True).eval()
     native = LTNet(max_disp=max_disp).eval()
     native.load_state_dict(baseline.state_dict())
     configs = {
-        "baseline (reference ops, fp32)": (baseline, "fp32"),
-        "native ops, fp32": (native, "fp32"),
-        "native ops, bf16": (native, "bf16"),
+        "baseline (reference ops, fp32)": (baseline, "fp32", False),
+        "native ops, fp32": (native, "fp32", False),
+        "native ops, bf16": (native, "bf16", False),
     }
     optimize = _optimizer()
     if optimize is not None:
-        configs["optimised, fp32"] = (optimize(native, precision="fp32"), "fp32")
-        configs["optimised, bf16"] = (optimize(native, precision="bf16"), "bf16")
+        for precision in ("fp32", "bf16"):
+            configs[f"optimised, {precision}"] = (optimize(native, precision=precision), precision, False)
+        if compiled:
+            for precision in ("fp32", "bf16"):
+                configs[f"compiled, {precision}"] = (configs[f"optimised, {precision}"][0], precision, True)
     return configs
 
 
@@ -71,6 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--min-time", type=float, default=2.0, help="seconds of timing per row (default 2)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--no-compile", action="store_true", help="leave out the torch.compile rows")
     args = parser.parse_args(argv)
     info = machine_info()
     print(f"LTNet end-to-end benchmark on {info['cpu']}, torch {info['torch']}, commit {info['commit']}")
@@ -81,17 +92,25 @@ def main(argv: list[str] | None = None) -> None:
             H, W, max_disp = SIZES[size]
             g = torch.Generator().manual_seed(1)
             left, right = torch.randn(1, 3, H, W, generator=g), torch.randn(1, 3, H, W, generator=g)
-            configs = configurations(max_disp)
+            configs = configurations(max_disp, compiled=not args.no_compile)
             flops = count_flops(configs["native ops, fp32"][0], left, right)
             for threads in args.threads:
                 torch.set_num_threads(threads)
                 baseline_ms = None
-                for name, (model, precision) in configs.items():
+                for name, (model, precision, compiled) in configs.items():
+                    first_call_s = None
+                    if compiled:
+                        torch._dynamo.reset()  # compile for this size and thread count afresh
+                        model = torch.compile(model, dynamic=False, options={"freezing": True})
 
                     def run(model=model, precision=precision, left=left, right=right):
                         with torch.inference_mode(), _context(precision):
                             model(left, right)
 
+                    if compiled:
+                        start = time.perf_counter()
+                        run()
+                        first_call_s = time.perf_counter() - start
                     timing = measure(run, min_time=args.min_time, min_reps=3, warmup=1)
                     ms = timing["median_ms"]
                     baseline_ms = baseline_ms or ms
@@ -106,10 +125,13 @@ def main(argv: list[str] | None = None) -> None:
                         "speedup": baseline_ms / ms,
                         "gflops": flops / ms / 1e6,
                     }
+                    if compiled:
+                        row["first_call_s"] = first_call_s
                     rows.append(row)
                     print(
                         f"  {size:13s} {threads}t {name:32s} {ms:9.1f} ms  x{row['speedup']:.2f}  "
-                        f"{row['gflops']:.0f} GFLOP/s",
+                        f"{row['gflops']:.0f} GFLOP/s"
+                        + (f"  (first call {first_call_s:.0f} s)" if compiled else ""),
                         flush=True,
                     )
     finally:
@@ -126,6 +148,7 @@ def main(argv: list[str] | None = None) -> None:
             ("max_ms", "max ms", ".1f"),
             ("speedup", "speedup vs baseline", ".2f"),
             ("gflops", "GFLOP/s", ".0f"),
+            ("first_call_s", "first call s", ".0f"),
         ],
     )
     write_json(args.json, {"machine": info, "conv_flops": {s: None for s in args.sizes}, "rows": rows})

@@ -136,7 +136,7 @@ def export_onnx(
     _require_exporter()
     path = Path(path)
     # Folded (fewer nodes to trace and translate), contiguous (nothing for the trace to keep).
-    exported = optimize_for_inference(model, precision="fp32", channels_last=False)
+    exported = optimize_for_inference(model, precision="fp32", channels_last=False, fuse=False)
     exported.reference_ops = True
     generator = torch.Generator().manual_seed(_EXAMPLE_SEED)
     example = tuple(torch.randn(EXAMPLE_BATCH, 3, height, width, generator=generator) for _ in INPUT_NAMES)

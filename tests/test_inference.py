@@ -412,7 +412,7 @@ class TestOptimizedRuntime:
         assert fp32 is not matcher.model and not fp32.use_bn and matcher.model.use_bn
         matcher.precision = "bf16"
         bf16 = matcher.network
-        assert bf16 is not fp32 and bf16.conv.weight.dtype == torch.bfloat16
+        assert bf16 is not fp32 and bf16.conv.conv.weight.dtype == torch.bfloat16  # fused with its LeakyReLU
         matcher.optimize = False
         assert matcher.network is matcher.model
         matcher.model = BasicConv(16, 8, 1)

@@ -18,7 +18,14 @@ from torch.nn.modules.conv import _ConvNd
 
 from ltnet.model import LTNet
 from ltnet.model.layers import BasicConv
-from ltnet.model.optimize import CHANNELS_LAST_MIN_CHANNELS, conv_bn_pairs, optimize_for_inference
+from ltnet.model.optimize import (
+    CHANNELS_LAST_MIN_CHANNELS,
+    FusedConv2d,
+    FusedResidualBlock,
+    conv_bn_pairs,
+    optimize_for_inference,
+)
+from ltnet.model.refinement import ResidualBlock, ResidualBranch
 
 # Optimised fp32 output against the unoptimised model, pixels.
 FP32_ATOL_PX = 1e-3
@@ -99,6 +106,16 @@ class TestGoldenModel:
         print(f"\nfp32 optimised vs plain on the golden pair: max |diff| = {difference:.2e} px")
         assert golden["fast"].shape == golden["plain"].shape == (1, 1, 128, 256)
         torch.testing.assert_close(golden["fast"], golden["plain"], atol=FP32_ATOL_PX, rtol=0)
+
+    def test_every_residual_block_and_leaky_basic_conv_2d_is_fused(self, golden):
+        model, optimized = golden["model"], golden["optimized"]
+        blocks = [m for m in model.modules() if isinstance(m, (ResidualBlock, ResidualBranch))]
+        assert len(blocks) == 15  # six refinement blocks, three LRR blocks of three branches
+        assert sum(isinstance(m, FusedResidualBlock) for m in optimized.modules()) == len(blocks)
+        leaky_2d = [
+            n for n, m in model.named_modules() if isinstance(m, BasicConv) and m.use_relu and type(m.conv) is nn.Conv2d
+        ]
+        assert leaky_2d and all(isinstance(optimized.get_submodule(n).conv, FusedConv2d) for n in leaky_2d)
 
     def test_no_applied_batchnorm_remains(self, golden):
         assert golden["bn_called"] == []
@@ -281,3 +298,74 @@ def test_raises_when_a_declared_pair_does_not_fit():
 
     with pytest.raises(ValueError, match=r"BatchNorm has 4 features, the convolution 8 output channels"):
         optimize_for_inference(Wrong())
+
+
+FUSABLE_LAYERS = [
+    # Inside a container: the copy keeps the class of the module given, so a block given alone stays unfused.
+    (lambda: nn.Sequential(ResidualBlock(32, 2)), (1, 32, 24, 40)),
+    (lambda: nn.Sequential(ResidualBranch(8, 5)), (1, 8, 16, 16)),
+    (lambda: BasicConv(16, 16, 3, 2, 1), (1, 16, 9, 9)),
+    (lambda: nn.Sequential(nn.Conv2d(4, 16, 3, padding=1), nn.BatchNorm2d(16), nn.LeakyReLU(0.2)), (1, 4, 8, 8)),
+]
+FUSABLE_IDS = ["residual_block", "residual_branch", "basic_conv", "sequential"]
+
+
+@pytest.mark.parametrize("make, shape", FUSABLE_LAYERS, ids=FUSABLE_IDS)
+def test_fused_fp32_layer_matches_the_original(make, shape):
+    torch.manual_seed(0)
+    layer = _randomise_batchnorms(make())
+    fused = optimize_for_inference(layer)
+    assert any(isinstance(m, FusedConv2d) for m in fused.modules())
+    x = torch.randn(shape)
+    with torch.inference_mode():
+        torch.testing.assert_close(fused(x), layer(x), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("make, shape", FUSABLE_LAYERS, ids=FUSABLE_IDS)
+def test_fused_bf16_layer_stays_within_bf16_rounding_of_fp32(make, shape):
+    # bf16 keeps 8 significant bits (0.4 % relative rounding per value): the fused layer and the
+    # unfused one both stay within 1 % of the fp32 output on average. (The fused add takes the
+    # residual in bf16 where autocast adds a float32 one in float32: in the network the residual
+    # is already bf16; the real-pair bound is tests/test_default_weights.py's.)
+    torch.manual_seed(0)
+    layer = _randomise_batchnorms(make())
+    x = torch.randn(shape)
+    with torch.inference_mode():
+        expected = layer(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            fused = optimize_for_inference(layer, precision="bf16")(x).float()
+            plain = optimize_for_inference(layer, precision="bf16", fuse=False)(x).float()
+    scale = expected.abs().mean()
+    assert (fused - expected).abs().mean() < 0.01 * scale
+    assert (plain - expected).abs().mean() < 0.01 * scale
+
+
+def test_fused_layers_run_the_plain_ops_with_gradients():
+    torch.manual_seed(0)
+    layer = _randomise_batchnorms(nn.Sequential(ResidualBlock(8, 1)))
+    fused = optimize_for_inference(layer).requires_grad_(True)
+    x = torch.randn(1, 8, 12, 12, requires_grad=True)
+    out = fused(x)
+    out.sum().backward()
+    assert x.grad is not None and fused[0].conv1.conv.weight.grad is not None
+    with torch.no_grad():
+        torch.testing.assert_close(out.detach(), layer(x), rtol=1e-5, atol=1e-5)
+
+
+def test_fp32_fused_copy_under_bf16_autocast_computes_in_bf16_like_the_unfused_copy():
+    # oneDNN's fused call would run in the weights' float32; the fallback lets autocast decide.
+    torch.manual_seed(0)
+    layer = _randomise_batchnorms(BasicConv(16, 16, 3, 1, 1))
+    x = torch.randn(1, 16, 8, 8)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        fused = optimize_for_inference(layer)(x)
+        plain = optimize_for_inference(layer, fuse=False)(x)
+    assert fused.dtype == plain.dtype == torch.bfloat16
+    torch.testing.assert_close(fused, plain, rtol=0, atol=0)
+
+
+def test_fuse_false_keeps_the_plain_modules():
+    layer = _randomise_batchnorms(nn.Sequential(ResidualBlock(8, 1), BasicConv(8, 8, 3, 1, 1)))
+    plain = optimize_for_inference(layer, fuse=False)
+    assert not any(isinstance(m, (FusedConv2d, FusedResidualBlock)) for m in plain.modules())
+    assert isinstance(plain[0], ResidualBlock) and plain[1].use_relu

@@ -8,7 +8,14 @@
   ``channels_last_3d`` for 3-D); oneDNN then produces channels-last activations, which the
   following convolutions consume without reordering;
 - for ``precision="bf16"`` the convolution weights are stored in bfloat16, so CPU autocast does
-  not cast them again on every call.
+  not cast them again on every call;
+- with ``fuse_activations`` the 2-D convolutions whose LeakyReLU (or residual add) follows them
+  run as one oneDNN call with that post-op (:class:`FusedConv2d`): the activation and the add
+  are otherwise one more pass over a large full-resolution map each, which cost as much as the
+  convolution itself (docs/latency.md). Fused: ``BasicConv`` (conv, LeakyReLU), plain
+  ``nn.Sequential`` runs of (conv, LeakyReLU), and the residual blocks ``ResidualBlock`` and
+  ``ResidualBranch`` (conv1 with its LeakyReLU, conv2 with the add of the block's input). The
+  fused modules have no autograd of their own: with gradients enabled they run the plain ops.
 
 Which (conv, BN) pairs are applied is declared, not guessed from names: a module lists them in
 its ``conv_bn_pairs`` attribute (``BasicConv``, the MobileNetV2 blocks, the refinement blocks),
@@ -37,17 +44,22 @@ from typing import Any
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.modules.conv import _ConvNd, _ConvTransposeNd
 from torch.nn.utils import fuse_conv_bn_eval
 
 from .constants import PRECISIONS
-from .layers import BasicConv
+from .layers import LEAKY_SLOPE, BasicConv
+from .refinement import LRR_LEAKY_SLOPE, REFINE_LEAKY_SLOPE, ResidualBlock, ResidualBranch
 
 __all__ = [
     "PRECISIONS",
     "CHANNELS_LAST_MIN_CHANNELS",
+    "FusedConv2d",
+    "FusedResidualBlock",
     "conv_bn_pairs",
+    "fuse_activations",
     "optimize_for_inference",
     "to_channels_last",
 ]
@@ -175,12 +187,146 @@ def _to_bf16(model: nn.Module) -> None:
         conv.register_forward_pre_hook(_cast_input_to_weight_dtype)
 
 
+def _fusable(conv: Any) -> bool:
+    return (
+        type(conv) is nn.Conv2d
+        and conv.padding_mode == "zeros"
+        and isinstance(conv.padding, tuple)
+        and _fused_conv_available()
+    )
+
+
+def _fused_conv_available() -> bool:
+    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+
+
+class FusedConv2d(nn.Module):
+    """A 2-D convolution and the LeakyReLU or residual add after it, as one oneDNN call.
+
+    ``forward(x)`` is ``leaky_relu(conv(x), negative_slope)`` (or ``conv(x)`` with
+    ``negative_slope`` None); ``forward(x, residual)`` is ``conv(x) + residual``. The input (and
+    residual) are cast to the weight's dtype first, as autocast would. Where oneDNN cannot take
+    the call (gradients enabled, a non-CPU tensor, a dtype other than float32 / bfloat16, or
+    autocast to a dtype the weights are not in), it runs the same operations one by one.
+
+    Args:
+        conv: the convolution (BatchNorm already folded into it), ``padding_mode="zeros"``.
+        negative_slope: the LeakyReLU's slope, or None for no activation.
+    """
+
+    def __init__(self, conv: nn.Conv2d, negative_slope: float | None) -> None:
+        super().__init__()
+        self.conv = conv
+        self.negative_slope = negative_slope
+
+    def _plain(self, x: torch.Tensor, residual: torch.Tensor | None) -> torch.Tensor:
+        out = self.conv(x)
+        if residual is not None:
+            return out + residual
+        return out if self.negative_slope is None else F.leaky_relu(out, self.negative_slope)
+
+    def _onednn_can_run(self, x: torch.Tensor) -> bool:
+        weight = self.conv.weight
+        if torch.is_grad_enabled() or x.device.type != "cpu" or weight.dtype not in (torch.float32, torch.bfloat16):
+            return False
+        return not torch.is_autocast_enabled("cpu") or torch.get_autocast_dtype("cpu") == weight.dtype
+
+    def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, C_in, H, W) [, residual (B, C_out, H', W')] -> (B, C_out, H', W')."""
+        if not self._onednn_can_run(x):
+            return self._plain(x, residual)
+        conv = self.conv
+        x = x.to(conv.weight.dtype)
+        geometry = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+        if residual is not None:
+            residual = residual.to(conv.weight.dtype)
+            return torch.ops.mkldnn._convolution_pointwise.binary(
+                x, residual, conv.weight, conv.bias, *geometry, "add", 1.0, None, [], ""
+            )
+        if self.negative_slope is None:
+            return torch.ops.mkldnn._convolution_pointwise(x, conv.weight, conv.bias, *geometry, "none", [], "")
+        return torch.ops.mkldnn._convolution_pointwise(
+            x, conv.weight, conv.bias, *geometry, "leaky_relu", [self.negative_slope], ""
+        )
+
+
+class FusedResidualBlock(nn.Module):
+    """act(x + conv2(act(conv1(x)))), act = LeakyReLU: a ``ResidualBlock`` / ``ResidualBranch``
+    with its BatchNorms folded, conv1 fused with its activation and conv2 with the add.
+
+    Args:
+        conv1: the first (folded) convolution.
+        conv2: the second (folded) convolution.
+        negative_slope: the LeakyReLU's slope.
+    """
+
+    def __init__(self, conv1: nn.Conv2d, conv2: nn.Conv2d, negative_slope: float) -> None:
+        super().__init__()
+        self.conv1 = FusedConv2d(conv1, negative_slope)
+        self.conv2 = FusedConv2d(conv2, None)
+        self.negative_slope = negative_slope
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C, H, W)."""
+        out = self.conv2(self.conv1(x), x)
+        # In place where it is safe: ``out`` is a new tensor made here and needs no gradient.
+        if torch.is_grad_enabled():
+            return F.leaky_relu(out, self.negative_slope)
+        return F.leaky_relu_(out, self.negative_slope)
+
+
+# Residual blocks whose forward is act(x + BN(conv2(act(BN(conv1(x)))))), and their slope.
+_RESIDUAL_BLOCKS = {ResidualBlock: REFINE_LEAKY_SLOPE, ResidualBranch: LRR_LEAKY_SLOPE}
+
+
+def fuse_activations(model: nn.Module) -> nn.Module:
+    """Fuse LeakyReLUs and residual adds into the convolutions before them, in place.
+
+    Run it after the BatchNorms are folded (:func:`optimize_for_inference` does both); a block
+    whose BatchNorms are still there is left as it is. Nothing changes where oneDNN's fused
+    convolution is not available in this torch build.
+
+    Args:
+        model: the network.
+
+    Returns:
+        ``model``.
+    """
+    for module in list(model.modules()):
+        for name, child in list(module.named_children()):
+            slope = _RESIDUAL_BLOCKS.get(type(child))
+            folded = slope is not None and isinstance(child.bn1, nn.Identity) and isinstance(child.bn2, nn.Identity)
+            if folded and _fusable(child.conv1) and _fusable(child.conv2):
+                setattr(module, name, FusedResidualBlock(child.conv1, child.conv2, slope))
+        if isinstance(module, BasicConv) and not module.use_bn and module.use_relu and _fusable(module.conv):
+            module.conv = FusedConv2d(module.conv, LEAKY_SLOPE)
+            module.use_relu = False
+        elif type(module) is nn.Sequential:
+            _fuse_sequential(module)
+    return model
+
+
+def _fuse_sequential(sequential: nn.Sequential) -> None:
+    """(conv, Identity..., LeakyReLU) runs of a plain Sequential: the conv fused, the rest Identity."""
+    children = list(sequential.named_children())
+    for i, (name, conv) in enumerate(children):
+        if not _fusable(conv):
+            continue
+        j = i + 1
+        while j < len(children) and isinstance(children[j][1], nn.Identity):
+            j += 1
+        if j < len(children) and type(children[j][1]) is nn.LeakyReLU:
+            setattr(sequential, name, FusedConv2d(conv, children[j][1].negative_slope))
+            setattr(sequential, children[j][0], nn.Identity())
+
+
 def optimize_for_inference(
     model: nn.Module,
     precision: str = "fp32",
     channels_last: bool = True,
     *,
     channels_last_min_channels: int = CHANNELS_LAST_MIN_CHANNELS,
+    fuse: bool = True,
 ) -> nn.Module:
     """An eval-mode copy of ``model`` prepared for fast CPU inference; ``model`` is not changed.
 
@@ -200,6 +346,9 @@ def optimize_for_inference(
             (``channels_last_3d`` for 3-D). Default: True.
         channels_last_min_channels: see ``channels_last``. Default:
             :data:`CHANNELS_LAST_MIN_CHANNELS` (16).
+        fuse: fuse LeakyReLUs and residual adds into the convolutions before them
+            (:func:`fuse_activations`). The fused modules call oneDNN directly: leave it off for
+            a copy that is to be trained or exported. Default: True.
 
     Returns:
         the optimised copy, in eval mode, same class as ``model``.
@@ -218,4 +367,6 @@ def optimize_for_inference(
             to_channels_last(optimized, channels_last_min_channels)
         if precision == "bf16":
             _to_bf16(optimized)
+        if fuse:
+            fuse_activations(optimized)
     return optimized.eval()  # again: the Identity modules that replace the BNs start in train mode

@@ -364,7 +364,7 @@ def adapt_to_pair(
     if optimize:
         from ltnet.model.optimize import optimize_for_inference
 
-        network = optimize_for_inference(model, precision="fp32")
+        network = optimize_for_inference(model, precision="fp32", fuse=False)  # trained: plain ops
     else:
         network = copy.deepcopy(model).eval()
     trainable = _select_parameters(network, parameters)
