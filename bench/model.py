@@ -8,7 +8,9 @@ on 2 cores of this machine kind): the same network on the plain-torch reference 
 mode, no inference optimisations. Each row is one configuration at one size and thread count;
 "speedup" is baseline time / row time measured in the same run. GFLOP/s counts the convolutions
 and matmuls (torch.utils.flop_counter, 2 FLOPs per multiply-add) over the measured time.
-Random weights: latency does not depend on them.
+Random weights: latency does not depend on them. "optimised" is what StereoMatcher runs
+(``optimize_for_inference``: BatchNorm folded, channels-last, activations and residual adds fused
+into the convolutions); "optimised unfused" the same without the fusion (``fuse=False``).
 
 The "compiled" rows are the optimised network through ``torch.compile`` (inductor, freezing,
 ``dynamic=False``), compiled afresh for each size and thread count; "first call s" is that compile
@@ -55,6 +57,8 @@ def configurations(max_disp: int, compiled: bool = True) -> dict:
     optimize = _optimizer()
     if optimize is not None:
         for precision in ("fp32", "bf16"):
+            unfused = optimize(native, precision=precision, fuse=False)
+            configs[f"optimised unfused, {precision}"] = (unfused, precision, False)
             configs[f"optimised, {precision}"] = (optimize(native, precision=precision), precision, False)
         if compiled:
             for precision in ("fp32", "bf16"):
