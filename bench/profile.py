@@ -129,6 +129,10 @@ def configurations(max_disp: int) -> dict[str, tuple[LTNet, str]]:
     for precision in ("fp32", "bf16"):
         configs[f"plain {precision}"] = (model, precision)
         configs[f"optimised {precision}"] = (optimize_for_inference(model, precision=precision), precision)
+        configs[f"optimised {precision}, unfused"] = (
+            optimize_for_inference(model, precision=precision, fuse=False),
+            precision,
+        )
         configs[f"optimised {precision}, no channels-last"] = (
             optimize_for_inference(model, precision=precision, channels_last=False),
             precision,
