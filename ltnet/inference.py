@@ -146,7 +146,8 @@ class StereoMatcher:
 
     By default the network runs as an optimised copy of :attr:`model`
     (:func:`ltnet.model.optimize.optimize_for_inference`: BatchNorms folded, channels-last
-    convolutions, bf16 weights for ``precision="bf16"``), built at the first :meth:`compute` or
+    convolutions, LeakyReLUs and residual adds fused into the convolutions, bf16 weights for
+    ``precision="bf16"``), built at the first :meth:`compute` or
     :meth:`warmup`. The padded input tensors are kept and refilled while the image size stays
     the same (video); :meth:`warmup` prepares everything for one size ahead of the first frame.
 
