@@ -134,8 +134,7 @@ def main(argv: list[str] | None = None) -> None:
                     rows.append(row)
                     print(
                         f"  {size:13s} {threads}t {name:32s} {ms:9.1f} ms  x{row['speedup']:.2f}  "
-                        f"{row['gflops']:.0f} GFLOP/s"
-                        + (f"  (first call {first_call_s:.0f} s)" if compiled else ""),
+                        f"{row['gflops']:.0f} GFLOP/s" + (f"  (first call {first_call_s:.0f} s)" if compiled else ""),
                         flush=True,
                     )
     finally:

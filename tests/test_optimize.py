@@ -17,10 +17,12 @@ from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.modules.conv import _ConvNd
 
 from ltnet.model import LTNet
+from ltnet.model.backbone import DepthwiseSeparable, InvertedResidual
 from ltnet.model.layers import BasicConv
 from ltnet.model.optimize import (
     CHANNELS_LAST_MIN_CHANNELS,
     FusedConv2d,
+    FusedInvertedResidual,
     FusedResidualBlock,
     conv_bn_pairs,
     optimize_for_inference,
@@ -116,6 +118,9 @@ class TestGoldenModel:
             n for n, m in model.named_modules() if isinstance(m, BasicConv) and m.use_relu and type(m.conv) is nn.Conv2d
         ]
         assert leaky_2d and all(isinstance(optimized.get_submodule(n).conv, FusedConv2d) for n in leaky_2d)
+        mobilenet = [m for m in model.modules() if isinstance(m, (InvertedResidual, DepthwiseSeparable))]
+        assert len(mobilenet) > 10
+        assert sum(isinstance(m, FusedInvertedResidual) for m in optimized.modules()) == len(mobilenet)
 
     def test_no_applied_batchnorm_remains(self, golden):
         assert golden["bn_called"] == []
@@ -304,10 +309,21 @@ FUSABLE_LAYERS = [
     # Inside a container: the copy keeps the class of the module given, so a block given alone stays unfused.
     (lambda: nn.Sequential(ResidualBlock(32, 2)), (1, 32, 24, 40)),
     (lambda: nn.Sequential(ResidualBranch(8, 5)), (1, 8, 16, 16)),
+    (lambda: nn.Sequential(InvertedResidual(16, 16, 1, 6)), (1, 16, 12, 12)),
+    (lambda: nn.Sequential(InvertedResidual(16, 24, 2, 6)), (1, 16, 13, 13)),
+    (lambda: nn.Sequential(DepthwiseSeparable(16, 16)), (1, 16, 10, 10)),
     (lambda: BasicConv(16, 16, 3, 2, 1), (1, 16, 9, 9)),
     (lambda: nn.Sequential(nn.Conv2d(4, 16, 3, padding=1), nn.BatchNorm2d(16), nn.LeakyReLU(0.2)), (1, 4, 8, 8)),
 ]
-FUSABLE_IDS = ["residual_block", "residual_branch", "basic_conv", "sequential"]
+FUSABLE_IDS = [
+    "residual_block",
+    "residual_branch",
+    "inverted_residual_skip",
+    "inverted_residual_stride2",
+    "depthwise_separable_skip",
+    "basic_conv",
+    "sequential",
+]
 
 
 @pytest.mark.parametrize("make, shape", FUSABLE_LAYERS, ids=FUSABLE_IDS)
@@ -369,3 +385,8 @@ def test_fuse_false_keeps_the_plain_modules():
     plain = optimize_for_inference(layer, fuse=False)
     assert not any(isinstance(m, (FusedConv2d, FusedResidualBlock)) for m in plain.modules())
     assert isinstance(plain[0], ResidualBlock) and plain[1].use_relu
+
+
+def test_fused_conv_refuses_an_unknown_activation():
+    with pytest.raises(ValueError, match="activation must be one of"):
+        FusedConv2d(nn.Conv2d(2, 2, 1), "gelu")

@@ -13,8 +13,9 @@
   run as one oneDNN call with that post-op (:class:`FusedConv2d`): the activation and the add
   are otherwise one more pass over a large full-resolution map each, which cost as much as the
   convolution itself (docs/latency.md). Fused: ``BasicConv`` (conv, LeakyReLU), plain
-  ``nn.Sequential`` runs of (conv, LeakyReLU), and the residual blocks ``ResidualBlock`` and
-  ``ResidualBranch`` (conv1 with its LeakyReLU, conv2 with the add of the block's input). The
+  ``nn.Sequential`` runs of (conv, LeakyReLU), the residual blocks ``ResidualBlock`` and
+  ``ResidualBranch`` (conv1 with its LeakyReLU, conv2 with the add of the block's input), and
+  the MobileNetV2 blocks ``InvertedResidual`` and ``DepthwiseSeparable`` (ReLU6s, skip add). The
   fused modules have no autograd of their own: with gradients enabled they run the plain ops.
 
 Which (conv, BN) pairs are applied is declared, not guessed from names: a module lists them in
@@ -49,6 +50,7 @@ from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.modules.conv import _ConvNd, _ConvTransposeNd
 from torch.nn.utils import fuse_conv_bn_eval
 
+from .backbone import DepthwiseSeparable, InvertedResidual
 from .constants import PRECISIONS
 from .layers import LEAKY_SLOPE, BasicConv
 from .refinement import LRR_LEAKY_SLOPE, REFINE_LEAKY_SLOPE, ResidualBlock, ResidualBranch
@@ -57,6 +59,7 @@ __all__ = [
     "PRECISIONS",
     "CHANNELS_LAST_MIN_CHANNELS",
     "FusedConv2d",
+    "FusedInvertedResidual",
     "FusedResidualBlock",
     "conv_bn_pairs",
     "fuse_activations",
@@ -200,30 +203,42 @@ def _fused_conv_available() -> bool:
     return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
 
 
-class FusedConv2d(nn.Module):
-    """A 2-D convolution and the LeakyReLU or residual add after it, as one oneDNN call.
+# The activations oneDNN can apply inside a convolution: name -> the plain op with its scalars.
+_POST_OPS = {
+    "leaky_relu": lambda out, scalars: F.leaky_relu(out, *scalars),
+    "hardtanh": lambda out, scalars: F.hardtanh(out, *scalars),
+}
+RELU6 = ("hardtanh", (0.0, 6.0))
 
-    ``forward(x)`` is ``leaky_relu(conv(x), negative_slope)`` (or ``conv(x)`` with
-    ``negative_slope`` None); ``forward(x, residual)`` is ``conv(x) + residual``. The input (and
+
+class FusedConv2d(nn.Module):
+    """A 2-D convolution and the activation or residual add after it, as one oneDNN call.
+
+    ``forward(x)`` is ``activation(conv(x))`` (LeakyReLU or hardtanh / ReLU6; just ``conv(x)``
+    with no activation); ``forward(x, residual)`` is ``conv(x) + residual``. The input (and
     residual) are cast to the weight's dtype first, as autocast would. Where oneDNN cannot take
     the call (gradients enabled, a non-CPU tensor, a dtype other than float32 / bfloat16, or
     autocast to a dtype the weights are not in), it runs the same operations one by one.
 
     Args:
         conv: the convolution (BatchNorm already folded into it), ``padding_mode="zeros"``.
-        negative_slope: the LeakyReLU's slope, or None for no activation.
+        activation: "leaky_relu" (scalars: the slope), "hardtanh" (scalars: min, max), or None.
+        scalars: the activation's parameters.
     """
 
-    def __init__(self, conv: nn.Conv2d, negative_slope: float | None) -> None:
+    def __init__(self, conv: nn.Conv2d, activation: str | None = None, scalars: tuple[float, ...] = ()) -> None:
         super().__init__()
+        if activation is not None and activation not in _POST_OPS:
+            raise ValueError(f"FusedConv2d: activation must be one of {sorted(_POST_OPS)} or None, got {activation!r}")
         self.conv = conv
-        self.negative_slope = negative_slope
+        self.activation = activation
+        self.scalars = [float(value) for value in scalars]
 
     def _plain(self, x: torch.Tensor, residual: torch.Tensor | None) -> torch.Tensor:
         out = self.conv(x)
         if residual is not None:
             return out + residual
-        return out if self.negative_slope is None else F.leaky_relu(out, self.negative_slope)
+        return out if self.activation is None else _POST_OPS[self.activation](out, self.scalars)
 
     def _onednn_can_run(self, x: torch.Tensor) -> bool:
         weight = self.conv.weight
@@ -243,11 +258,32 @@ class FusedConv2d(nn.Module):
             return torch.ops.mkldnn._convolution_pointwise.binary(
                 x, residual, conv.weight, conv.bias, *geometry, "add", 1.0, None, [], ""
             )
-        if self.negative_slope is None:
-            return torch.ops.mkldnn._convolution_pointwise(x, conv.weight, conv.bias, *geometry, "none", [], "")
         return torch.ops.mkldnn._convolution_pointwise(
-            x, conv.weight, conv.bias, *geometry, "leaky_relu", [self.negative_slope], ""
+            x, conv.weight, conv.bias, *geometry, self.activation or "none", self.scalars, ""
         )
+
+
+class FusedInvertedResidual(nn.Module):
+    """A MobileNetV2 block with its BatchNorms folded and its ReLU6s and skip add fused:
+    ``InvertedResidual`` (1x1 expand + ReLU6, 3x3 depthwise + ReLU6, 1x1 project [+ x]) or
+    ``DepthwiseSeparable`` (3x3 depthwise + ReLU6, 1x1 pointwise [+ x]).
+
+    Args:
+        convs: the block's (folded) convolutions in order; all but the last are followed by ReLU6.
+        has_skip: add the block's input to the last convolution's output.
+    """
+
+    def __init__(self, convs: list[nn.Conv2d], has_skip: bool) -> None:
+        super().__init__()
+        self.convs = nn.ModuleList([FusedConv2d(conv, *RELU6) for conv in convs[:-1]] + [FusedConv2d(convs[-1])])
+        self.has_skip = has_skip
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, H, W) -> (B, C_out, H', W')."""
+        out = x
+        for conv in self.convs[:-1]:
+            out = conv(out)
+        return self.convs[-1](out, x) if self.has_skip else self.convs[-1](out)
 
 
 class FusedResidualBlock(nn.Module):
@@ -262,8 +298,8 @@ class FusedResidualBlock(nn.Module):
 
     def __init__(self, conv1: nn.Conv2d, conv2: nn.Conv2d, negative_slope: float) -> None:
         super().__init__()
-        self.conv1 = FusedConv2d(conv1, negative_slope)
-        self.conv2 = FusedConv2d(conv2, None)
+        self.conv1 = FusedConv2d(conv1, "leaky_relu", (negative_slope,))
+        self.conv2 = FusedConv2d(conv2)
         self.negative_slope = negative_slope
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -275,6 +311,11 @@ class FusedResidualBlock(nn.Module):
         return F.leaky_relu_(out, self.negative_slope)
 
 
+# MobileNetV2 blocks: relu6 after every (conv, BN) but the last, the input added when has_skip.
+_MOBILENET_BLOCKS = {
+    InvertedResidual: InvertedResidual.conv_bn_pairs,
+    DepthwiseSeparable: DepthwiseSeparable.conv_bn_pairs,
+}
 # Residual blocks whose forward is act(x + BN(conv2(act(BN(conv1(x)))))), and their slope.
 _RESIDUAL_BLOCKS = {ResidualBlock: REFINE_LEAKY_SLOPE, ResidualBranch: LRR_LEAKY_SLOPE}
 
@@ -298,8 +339,13 @@ def fuse_activations(model: nn.Module) -> nn.Module:
             folded = slope is not None and isinstance(child.bn1, nn.Identity) and isinstance(child.bn2, nn.Identity)
             if folded and _fusable(child.conv1) and _fusable(child.conv2):
                 setattr(module, name, FusedResidualBlock(child.conv1, child.conv2, slope))
+            pairs = _MOBILENET_BLOCKS.get(type(child))
+            if pairs is not None:
+                convs = [getattr(child, conv) for conv, _ in pairs]
+                if all(isinstance(getattr(child, bn), nn.Identity) for _, bn in pairs) and all(map(_fusable, convs)):
+                    setattr(module, name, FusedInvertedResidual(convs, child.has_skip))
         if isinstance(module, BasicConv) and not module.use_bn and module.use_relu and _fusable(module.conv):
-            module.conv = FusedConv2d(module.conv, LEAKY_SLOPE)
+            module.conv = FusedConv2d(module.conv, "leaky_relu", (LEAKY_SLOPE,))
             module.use_relu = False
         elif type(module) is nn.Sequential:
             _fuse_sequential(module)
@@ -316,7 +362,7 @@ def _fuse_sequential(sequential: nn.Sequential) -> None:
         while j < len(children) and isinstance(children[j][1], nn.Identity):
             j += 1
         if j < len(children) and type(children[j][1]) is nn.LeakyReLU:
-            setattr(sequential, name, FusedConv2d(conv, children[j][1].negative_slope))
+            setattr(sequential, name, FusedConv2d(conv, "leaky_relu", (children[j][1].negative_slope,)))
             setattr(sequential, children[j][0], nn.Identity())
 
 
