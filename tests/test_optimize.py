@@ -390,3 +390,14 @@ def test_fuse_false_keeps_the_plain_modules():
 def test_fused_conv_refuses_an_unknown_activation():
     with pytest.raises(ValueError, match="activation must be one of"):
         FusedConv2d(nn.Conv2d(2, 2, 1), "gelu")
+
+
+def test_channels_last_min_channels_leaves_narrower_convolutions_contiguous():
+    layer = nn.Sequential(nn.Conv2d(3, 16, 3, padding=1), nn.Conv2d(16, 16, 3, padding=1))
+    optimized = optimize_for_inference(layer, channels_last_min_channels=16)
+    assert optimized[0].weight.is_contiguous() and not optimized[0].weight.is_contiguous(
+        memory_format=torch.channels_last
+    )
+    assert optimized[1].weight.is_contiguous(memory_format=torch.channels_last)
+    every = optimize_for_inference(layer)
+    assert every[0].weight.is_contiguous(memory_format=torch.channels_last)

@@ -4,7 +4,7 @@
 
 - every BatchNorm that forward applies right after a convolution is folded into that
   convolution (``torch.nn.utils.fuse_conv_bn_eval``) and replaced by ``nn.Identity``;
-- convolutions with enough channels keep their weights channels-last (``channels_last`` for 2-D,
+- the convolutions (by default all of them) keep their weights channels-last (``channels_last`` for 2-D,
   ``channels_last_3d`` for 3-D); oneDNN then produces channels-last activations, which the
   following convolutions consume without reordering;
 - for ``precision="bf16"`` the convolution weights are stored in bfloat16, so CPU autocast does
@@ -68,11 +68,12 @@ __all__ = [
 ]
 
 # A convolution is made channels-last only when its input and output both have at least this many
-# channels. Below that an NHWC pixel is shorter than one AVX-512 vector of float32, so there is
-# little to vectorise over channels, and the first/last layers of each path (1-9 channels: the
-# image stem, disparity stems, cost and logit outputs) would only add reorders. A tuning knob:
-# bench/profile.py compares settings.
-CHANNELS_LAST_MIN_CHANNELS = 16
+# channels. 1: all of them. A narrow convolution left NCHW next to wide channels-last ones makes
+# oneDNN reorder the wide map on its way in or out (the image and disparity stems of the
+# full-resolution refinement, the backbone's stem): with 16 here the bf16 network at 320x640 / 64
+# spent ~28 ms a forward in such copies, and min 1 measured 187 / 205 ms against 215 / 235 ms for
+# 16 (two interleaved runs, 2 threads; fp32 566 against 571 ms). Training uses 1 as well.
+CHANNELS_LAST_MIN_CHANNELS = 1
 _MEMORY_FORMATS = {4: torch.channels_last, 5: torch.channels_last_3d}
 
 
@@ -391,7 +392,7 @@ def optimize_for_inference(
             ``channels_last_min_channels`` input and output channels channels-last
             (``channels_last_3d`` for 3-D). Default: True.
         channels_last_min_channels: see ``channels_last``. Default:
-            :data:`CHANNELS_LAST_MIN_CHANNELS` (16).
+            :data:`CHANNELS_LAST_MIN_CHANNELS` (1: every convolution).
         fuse: fuse LeakyReLUs and residual adds into the convolutions before them
             (:func:`fuse_activations`). The fused modules call oneDNN directly: leave it off for
             a copy that is to be trained or exported. Default: True.
