@@ -21,7 +21,7 @@ from ltnet.model.backbone import DepthwiseSeparable, InvertedResidual
 from ltnet.model.layers import BasicConv
 from ltnet.model.optimize import (
     CHANNELS_LAST_MIN_CHANNELS,
-    FusedConv2d,
+    FusedConv,
     FusedInvertedResidual,
     FusedResidualBlock,
     conv_bn_pairs,
@@ -109,15 +109,23 @@ class TestGoldenModel:
         assert golden["fast"].shape == golden["plain"].shape == (1, 1, 128, 256)
         torch.testing.assert_close(golden["fast"], golden["plain"], atol=FP32_ATOL_PX, rtol=0)
 
-    def test_every_residual_block_and_leaky_basic_conv_2d_is_fused(self, golden):
+    def test_every_residual_block_and_leaky_basic_conv_is_fused(self, golden):
         model, optimized = golden["model"], golden["optimized"]
         blocks = [m for m in model.modules() if isinstance(m, (ResidualBlock, ResidualBranch))]
         assert len(blocks) == 15  # six refinement blocks, three LRR blocks of three branches
         assert sum(isinstance(m, FusedResidualBlock) for m in optimized.modules()) == len(blocks)
-        leaky_2d = [
-            n for n, m in model.named_modules() if isinstance(m, BasicConv) and m.use_relu and type(m.conv) is nn.Conv2d
+        plain_convs = (nn.Conv2d, nn.Conv3d)
+        leaky = [
+            n
+            for n, m in model.named_modules()
+            if isinstance(m, BasicConv) and m.use_relu and type(m.conv) in plain_convs
         ]
-        assert leaky_2d and all(isinstance(optimized.get_submodule(n).conv, FusedConv2d) for n in leaky_2d)
+        assert any(type(model.get_submodule(n).conv) is nn.Conv3d for n in leaky)  # the hourglass
+        assert leaky and all(isinstance(optimized.get_submodule(n).conv, FusedConv) for n in leaky)
+        transposed = [
+            n for n, m in model.named_modules() if isinstance(m, BasicConv) and type(m.conv) not in plain_convs
+        ]
+        assert transposed and all(isinstance(optimized.get_submodule(n).conv, _ConvNd) for n in transposed)
         mobilenet = [m for m in model.modules() if isinstance(m, (InvertedResidual, DepthwiseSeparable))]
         assert len(mobilenet) > 10
         assert sum(isinstance(m, FusedInvertedResidual) for m in optimized.modules()) == len(mobilenet)
@@ -313,6 +321,7 @@ FUSABLE_LAYERS = [
     (lambda: nn.Sequential(InvertedResidual(16, 24, 2, 6)), (1, 16, 13, 13)),
     (lambda: nn.Sequential(DepthwiseSeparable(16, 16)), (1, 16, 10, 10)),
     (lambda: BasicConv(16, 16, 3, 2, 1), (1, 16, 9, 9)),
+    (lambda: BasicConv(8, 16, 3, 1, 1, is_3d=True), (1, 8, 4, 6, 10)),
     (lambda: nn.Sequential(nn.Conv2d(4, 16, 3, padding=1), nn.BatchNorm2d(16), nn.LeakyReLU(0.2)), (1, 4, 8, 8)),
 ]
 FUSABLE_IDS = [
@@ -322,6 +331,7 @@ FUSABLE_IDS = [
     "inverted_residual_stride2",
     "depthwise_separable_skip",
     "basic_conv",
+    "basic_conv_3d",
     "sequential",
 ]
 
@@ -331,7 +341,7 @@ def test_fused_fp32_layer_matches_the_original(make, shape):
     torch.manual_seed(0)
     layer = _randomise_batchnorms(make())
     fused = optimize_for_inference(layer)
-    assert any(isinstance(m, FusedConv2d) for m in fused.modules())
+    assert any(isinstance(m, FusedConv) for m in fused.modules())
     x = torch.randn(shape)
     with torch.inference_mode():
         torch.testing.assert_close(fused(x), layer(x), rtol=1e-5, atol=1e-5)
@@ -383,13 +393,13 @@ def test_fp32_fused_copy_under_bf16_autocast_computes_in_bf16_like_the_unfused_c
 def test_fuse_false_keeps_the_plain_modules():
     layer = _randomise_batchnorms(nn.Sequential(ResidualBlock(8, 1), BasicConv(8, 8, 3, 1, 1)))
     plain = optimize_for_inference(layer, fuse=False)
-    assert not any(isinstance(m, (FusedConv2d, FusedResidualBlock)) for m in plain.modules())
+    assert not any(isinstance(m, (FusedConv, FusedResidualBlock)) for m in plain.modules())
     assert isinstance(plain[0], ResidualBlock) and plain[1].use_relu
 
 
 def test_fused_conv_refuses_an_unknown_activation():
     with pytest.raises(ValueError, match="activation must be one of"):
-        FusedConv2d(nn.Conv2d(2, 2, 1), "gelu")
+        FusedConv(nn.Conv2d(2, 2, 1), "gelu")
 
 
 def test_channels_last_min_channels_leaves_narrower_convolutions_contiguous():

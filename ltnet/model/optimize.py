@@ -9,8 +9,8 @@
   following convolutions consume without reordering;
 - for ``precision="bf16"`` the convolution weights are stored in bfloat16, so CPU autocast does
   not cast them again on every call;
-- with ``fuse_activations`` the 2-D convolutions whose LeakyReLU (or residual add) follows them
-  run as one oneDNN call with that post-op (:class:`FusedConv2d`): the activation and the add
+- with ``fuse_activations`` the 2-D and 3-D convolutions whose LeakyReLU (or residual add) follows them
+  run as one oneDNN call with that post-op (:class:`FusedConv`): the activation and the add
   are otherwise one more pass over a large full-resolution map each, which cost as much as the
   convolution itself (docs/latency.md). Fused: ``BasicConv`` (conv, LeakyReLU), plain
   ``nn.Sequential`` runs of (conv, LeakyReLU), the residual blocks ``ResidualBlock`` and
@@ -58,7 +58,7 @@ from .refinement import LRR_LEAKY_SLOPE, REFINE_LEAKY_SLOPE, ResidualBlock, Resi
 __all__ = [
     "PRECISIONS",
     "CHANNELS_LAST_MIN_CHANNELS",
-    "FusedConv2d",
+    "FusedConv",
     "FusedInvertedResidual",
     "FusedResidualBlock",
     "conv_bn_pairs",
@@ -193,7 +193,7 @@ def _to_bf16(model: nn.Module) -> None:
 
 def _fusable(conv: Any) -> bool:
     return (
-        type(conv) is nn.Conv2d
+        type(conv) in (nn.Conv2d, nn.Conv3d)
         and conv.padding_mode == "zeros"
         and isinstance(conv.padding, tuple)
         and _fused_conv_available()
@@ -212,8 +212,8 @@ _POST_OPS = {
 RELU6 = ("hardtanh", (0.0, 6.0))
 
 
-class FusedConv2d(nn.Module):
-    """A 2-D convolution and the activation or residual add after it, as one oneDNN call.
+class FusedConv(nn.Module):
+    """A 2-D or 3-D convolution and the activation or residual add after it, as one oneDNN call.
 
     ``forward(x)`` is ``activation(conv(x))`` (LeakyReLU or hardtanh / ReLU6; just ``conv(x)``
     with no activation); ``forward(x, residual)`` is ``conv(x) + residual``. The input (and
@@ -227,10 +227,12 @@ class FusedConv2d(nn.Module):
         scalars: the activation's parameters.
     """
 
-    def __init__(self, conv: nn.Conv2d, activation: str | None = None, scalars: tuple[float, ...] = ()) -> None:
+    def __init__(
+        self, conv: nn.Conv2d | nn.Conv3d, activation: str | None = None, scalars: tuple[float, ...] = ()
+    ) -> None:
         super().__init__()
         if activation is not None and activation not in _POST_OPS:
-            raise ValueError(f"FusedConv2d: activation must be one of {sorted(_POST_OPS)} or None, got {activation!r}")
+            raise ValueError(f"FusedConv: activation must be one of {sorted(_POST_OPS)} or None, got {activation!r}")
         self.conv = conv
         self.activation = activation
         self.scalars = [float(value) for value in scalars]
@@ -248,7 +250,7 @@ class FusedConv2d(nn.Module):
         return not torch.is_autocast_enabled("cpu") or torch.get_autocast_dtype("cpu") == weight.dtype
 
     def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, C_in, H, W) [, residual (B, C_out, H', W')] -> (B, C_out, H', W')."""
+        """(B, C_in, [D,] H, W) [, residual (B, C_out, [D',] H', W')] -> (B, C_out, [D',] H', W')."""
         if not self._onednn_can_run(x):
             return self._plain(x, residual)
         conv = self.conv
@@ -276,7 +278,7 @@ class FusedInvertedResidual(nn.Module):
 
     def __init__(self, convs: list[nn.Conv2d], has_skip: bool) -> None:
         super().__init__()
-        self.convs = nn.ModuleList([FusedConv2d(conv, *RELU6) for conv in convs[:-1]] + [FusedConv2d(convs[-1])])
+        self.convs = nn.ModuleList([FusedConv(conv, *RELU6) for conv in convs[:-1]] + [FusedConv(convs[-1])])
         self.has_skip = has_skip
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -299,8 +301,8 @@ class FusedResidualBlock(nn.Module):
 
     def __init__(self, conv1: nn.Conv2d, conv2: nn.Conv2d, negative_slope: float) -> None:
         super().__init__()
-        self.conv1 = FusedConv2d(conv1, "leaky_relu", (negative_slope,))
-        self.conv2 = FusedConv2d(conv2)
+        self.conv1 = FusedConv(conv1, "leaky_relu", (negative_slope,))
+        self.conv2 = FusedConv(conv2)
         self.negative_slope = negative_slope
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -346,7 +348,7 @@ def fuse_activations(model: nn.Module) -> nn.Module:
                 if all(isinstance(getattr(child, bn), nn.Identity) for _, bn in pairs) and all(map(_fusable, convs)):
                     setattr(module, name, FusedInvertedResidual(convs, child.has_skip))
         if isinstance(module, BasicConv) and not module.use_bn and module.use_relu and _fusable(module.conv):
-            module.conv = FusedConv2d(module.conv, "leaky_relu", (LEAKY_SLOPE,))
+            module.conv = FusedConv(module.conv, "leaky_relu", (LEAKY_SLOPE,))
             module.use_relu = False
         elif type(module) is nn.Sequential:
             _fuse_sequential(module)
@@ -363,7 +365,7 @@ def _fuse_sequential(sequential: nn.Sequential) -> None:
         while j < len(children) and isinstance(children[j][1], nn.Identity):
             j += 1
         if j < len(children) and type(children[j][1]) is nn.LeakyReLU:
-            setattr(sequential, name, FusedConv2d(conv, "leaky_relu", (children[j][1].negative_slope,)))
+            setattr(sequential, name, FusedConv(conv, "leaky_relu", (children[j][1].negative_slope,)))
             setattr(sequential, children[j][0], nn.Identity())
 
 
