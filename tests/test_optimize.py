@@ -411,3 +411,32 @@ def test_channels_last_min_channels_leaves_narrower_convolutions_contiguous():
     assert optimized[1].weight.is_contiguous(memory_format=torch.channels_last)
     every = optimize_for_inference(layer)
     assert every[0].weight.is_contiguous(memory_format=torch.channels_last)
+
+
+_ONE_WIDE_3D_CHECK = """
+import torch
+from ltnet.model.layers import BasicConv
+from ltnet.model.optimize import optimize_for_inference
+torch.manual_seed(0)
+layer = BasicConv(32, 48, 3, 2, 1, is_3d=True).eval()
+x = torch.randn(1, 32, 2, 40, 2)
+with torch.inference_mode():
+    expected = layer(x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = optimize_for_inference(layer, precision="bf16")(x).float()
+assert out.shape == expected.shape == (1, 48, 1, 20, 1), out.shape
+assert torch.isfinite(out).all(), "non-finite output"
+torch.testing.assert_close(out, expected, rtol=0.05, atol=0.1)
+"""
+
+
+def test_bf16_strided_3d_convolution_with_a_1_wide_output_is_right():
+    # oneDNN's bf16 kernel leaves rows of such an output unwritten (the hourglass of a 32-px-wide
+    # pair); MALLOC_PERTURB_ fills fresh memory with garbage so that unwritten rows cannot pass.
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MALLOC_PERTURB_": "1"}
+    result = subprocess.run([sys.executable, "-c", _ONE_WIDE_3D_CHECK], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]

@@ -249,8 +249,36 @@ class FusedConv(nn.Module):
             return False
         return not torch.is_autocast_enabled("cpu") or torch.get_autocast_dtype("cpu") == weight.dtype
 
+    def _hits_onednn_bf16_3d_bug(self, x: torch.Tensor) -> bool:
+        # oneDNN (torch 2.13) leaves output rows unwritten in a strided bf16 3-D convolution whose
+        # output is 1 wide (a 32-px-wide pair at max_disp 32 reaches it in the hourglass); 1 high
+        # is refused too, untested. Such maps are tiny: run them in float32.
+        conv = self.conv
+        if x.dim() != 5 or conv.weight.dtype != torch.bfloat16 or max(conv.stride) == 1:
+            return False
+        out = [
+            (size + 2 * pad - dil * (k - 1) - 1) // stride + 1
+            for size, pad, dil, k, stride in zip(
+                x.shape[3:], conv.padding[1:], conv.dilation[1:], conv.kernel_size[1:], conv.stride[1:]
+            )
+        ]
+        return min(out) == 1
+
+    def _float32(self, x: torch.Tensor, residual: torch.Tensor | None) -> torch.Tensor:
+        conv = self.conv
+        bias = None if conv.bias is None else conv.bias.float()
+        with torch.autocast("cpu", enabled=False):
+            out = conv._conv_forward(x.float(), conv.weight.float(), bias)
+            if residual is not None:
+                out = out + residual.float()
+            elif self.activation is not None:
+                out = _POST_OPS[self.activation](out, self.scalars)
+        return out.to(conv.weight.dtype)
+
     def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C_in, [D,] H, W) [, residual (B, C_out, [D',] H', W')] -> (B, C_out, [D',] H', W')."""
+        if self._hits_onednn_bf16_3d_bug(x):
+            return self._float32(x, residual)
         if not self._onednn_can_run(x):
             return self._plain(x, residual)
         conv = self.conv
