@@ -655,6 +655,33 @@ class TestWeightAverage:
         assert run_cli(["train", *options, "--out", tmp_path / "b", "--resume"]) == 0
         assert_same_weights(weights(tmp_path / "b" / "final.pt"), weights(run / "final.pt"))
 
+    def test_soup_is_the_mean_of_parameters_and_statistics(self):
+        from ltnet.train.averaging import average_weights
+
+        def net(scale: float) -> torch.nn.Module:
+            model = torch.nn.Sequential(torch.nn.Conv2d(1, 2, 1), torch.nn.BatchNorm2d(2))
+            with torch.no_grad():
+                model[0].weight.fill_(scale)
+                model[0].bias.fill_(-scale)
+                model[1].running_mean.fill_(2 * scale)
+                model[1].num_batches_tracked.fill_(int(10 * scale))
+            return model
+
+        a, b, c = net(1.0), net(2.0), net(6.0)
+        soup = average_weights([a, b, c])
+        # (1 + 2 + 6) / 3 = 3 for every float tensor; the counter is the first model's.
+        assert torch.equal(soup[0].weight, torch.full((2, 1, 1, 1), 3.0))
+        assert torch.equal(soup[0].bias, torch.full((2,), -3.0))
+        assert torch.equal(soup[1].running_mean, torch.full((2,), 6.0))
+        assert soup[1].num_batches_tracked.item() == 10
+        assert a[0].weight.flatten()[0].item() == 1.0  # the ingredients are not changed
+        with pytest.raises(ValueError, match="at least 2 models"):
+            average_weights([a])
+        with pytest.raises(ValueError, match=r"is \(3, 1, 1, 1\) in model 1"):
+            average_weights([a, torch.nn.Sequential(torch.nn.Conv2d(1, 3, 1), torch.nn.BatchNorm2d(3))])
+        with pytest.raises(ValueError, match="other state-dict keys"):
+            average_weights([a, torch.nn.Sequential(torch.nn.Conv2d(1, 2, 1))])
+
     def test_bad_decay_is_named(self):
         with pytest.raises(ValueError, match="--ema-decay must be in"):
             make_config(overrides={"dataset": "synthetic", "steps": 1, "ema_decay": 1.5})

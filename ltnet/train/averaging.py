@@ -10,13 +10,13 @@ snapshots jump by tenths of a pixel.
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
 import torch.nn as nn
 
-__all__ = ["WeightAverage"]
+__all__ = ["WeightAverage", "average_weights"]
 
 
 class WeightAverage:
@@ -57,3 +57,42 @@ class WeightAverage:
         """Restore a :meth:`state_dict`."""
         self.model.load_state_dict(state["state_dict"])
         self.updates = int(state["updates"])
+
+
+def average_weights(models: Sequence[nn.Module]) -> nn.Module:
+    """The uniform average of networks fine-tuned from one start (a "model soup").
+
+    Fine-tunes of the same weights stay in one basin of the loss, where their mean is a network
+    of its own that is often better than any of them; their scores on a small validation set
+    also vary less than single runs'. Floating-point parameters and buffers (BatchNorm running
+    statistics) are averaged in float32; integer buffers (batch counters) come from the first.
+
+    Args:
+        models: two or more networks of one architecture (same state-dict keys and shapes).
+
+    Returns:
+        a copy of ``models[0]`` holding the average, in the mode ``models[0]`` is in.
+
+    Raises:
+        ValueError: fewer than two models, or their state dicts differ in keys or shapes.
+    """
+    if len(models) < 2:
+        raise ValueError(f"average_weights: needs at least 2 models, got {len(models)}")
+    states = [m.state_dict() for m in models]
+    first = states[0]
+    for i, state in enumerate(states[1:], start=1):
+        if state.keys() != first.keys():
+            extra = sorted(set(state) ^ set(first))[:3]
+            raise ValueError(f"average_weights: model {i} has other state-dict keys than model 0 (e.g. {extra})")
+        for key, value in state.items():
+            if value.shape != first[key].shape:
+                raise ValueError(
+                    f"average_weights: {key} is {tuple(value.shape)} in model {i}, {tuple(first[key].shape)} in model 0"
+                )
+    average = copy.deepcopy(models[0])
+    with torch.no_grad():
+        for key, value in average.state_dict().items():
+            if value.is_floating_point():
+                mean = torch.stack([state[key].float() for state in states]).mean(dim=0)
+                value.copy_(mean.to(value.dtype))
+    return average
