@@ -14,6 +14,12 @@ four; "non-occluded" is the union of the last three):
 - rest: textured, away from edges and occlusions.
 
 "bad-3 points" is each region's share of the pair's bad-3 percentage: the four add up to it.
+
+``--by disparity`` splits the valid pixels by their true disparity instead, in bins of 32 px
+(0-32, 32-64, ...): where in the range the errors are (the SceneFlow frame's come from one region
+near 90 px, docs/default_weights.md).
+
+    python -m bench.regions --by disparity --pairs sceneflow --weights runs/x/final.pt
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from ._timing import machine_info, print_table, write_json
 from .validation import PAIR_NAMES, ValidationPair, load_pairs, sgbm_reference
 
 REGIONS = ("occluded", "disparity edges", "low texture", "rest")
+DISPARITY_BIN = 32
 
 
 def occluded_from_ground_truth(gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -62,11 +69,26 @@ def region_masks(pair: ValidationPair) -> dict[str, np.ndarray]:
     return {"occluded": occluded, "disparity edges": edges, "low texture": low, "rest": remaining & ~low}
 
 
-def region_rows(pair: ValidationPair, disps: dict[str, np.ndarray]) -> list[dict]:
-    masks = region_masks(pair)
+def disparity_bins(pair: ValidationPair, width: int = DISPARITY_BIN) -> dict[str, np.ndarray]:
+    """Valid pixels by true disparity, [k width, (k + 1) width) px, up to the largest present."""
+    top = int(np.ceil((pair.gt[pair.valid].max() + 1e-6) / width)) if pair.valid.any() else 0
+    return {
+        f"{k * width}-{(k + 1) * width} px": pair.valid & (pair.gt >= k * width) & (pair.gt < (k + 1) * width)
+        for k in range(top)
+    }
+
+
+def region_rows(pair: ValidationPair, disps: dict[str, np.ndarray], by: str = "region") -> list[dict]:
+    """One row per region (``by="region"``: all, non-occluded and the four of the module
+    docstring) or per true-disparity bin (``by="disparity"``: all and the bins)."""
     total = int(pair.valid.sum())
+    if by == "disparity":
+        regions = {"all": pair.valid, **disparity_bins(pair)}
+    else:
+        masks = region_masks(pair)
+        regions = {"all": pair.valid, "non-occluded": pair.valid & ~masks["occluded"], **masks}
     rows = []
-    for name, mask in {"all": pair.valid, "non-occluded": pair.valid & ~masks["occluded"], **masks}.items():
+    for name, mask in regions.items():
         row = {"pair": pair.name, "region": name, "share": 100.0 * mask.sum() / total}
         for method, disp in disps.items():
             error = np.abs(disp - pair.gt)[mask]
@@ -83,6 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", nargs="+", default=["motorcycle", "teddy"], choices=PAIR_NAMES)
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--scale", type=float, default=1.0, help="StereoMatcher's scale (default 1)")
+    parser.add_argument("--by", choices=("region", "disparity"), default="region", help="default region")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
@@ -90,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for pair in load_pairs(args.pairs):
         disps = {"ltnet": matcher.compute(pair.left, pair.right), "sgbm": sgbm_reference(pair)}
-        rows += region_rows(pair, disps)
+        rows += region_rows(pair, disps, args.by)
     print(f"weights {args.weights or 'default'}, max_disp {args.max_disp}, scale {args.scale}")
     print_table(
         rows,
