@@ -574,6 +574,42 @@ class TestV2Supersampling:
             np.testing.assert_array_equal(one[key], other[key])
 
 
+class TestV2Textureless:
+    """flat_prob: foreground objects with a near-uniform colour, shaded like any other."""
+
+    def test_both_views_agree_with_the_ground_truth(self):
+        generator = _v2(layout="flying", flat_prob=1.0)
+        for seed in V2_SEEDS[:2]:
+            pair = generator.generate(seed)
+            for view in ("left", "right"):
+                error = _warp_error(pair, view)
+                # The bounds of the plain v2 scenes: shading is the same in both views.
+                assert error.mean() < 0.02 and np.percentile(error, 90) < 0.05, (view, error.mean())
+
+    def test_objects_lose_their_texture(self):
+        # Texture energy (mean |horizontal difference| of the clean left view, away from depth
+        # steps) over the same seeds with and without; the scenes differ (the draw shifts the
+        # random stream) and the backgrounds keep their texture, so compare sums. Measured:
+        # 0.150 against 0.219 (flying and indoor, seeds 0-2).
+        def energy(pair: dict) -> float:
+            image, disp = pair["left_clean"].mean(-1), pair["disp"]
+            smooth = np.abs(np.diff(disp, axis=1)) < 0.5
+            return float(np.abs(np.diff(image, axis=1))[smooth].mean())
+
+        totals = {}
+        for flat_prob in (0.0, 1.0):
+            totals[flat_prob] = sum(
+                energy(_v2(layout=layout, flat_prob=flat_prob).generate(seed))
+                for layout in ("flying", "indoor")
+                for seed in V2_SEEDS
+            )
+        assert totals[1.0] < 0.8 * totals[0.0], totals
+
+    def test_a_probability_outside_0_1_is_refused(self):
+        with pytest.raises(ValueError, match="flat_prob must be"):
+            SyntheticConfig(scene="v2", flat_prob=1.5)
+
+
 class TestV2Reproducibility:
     def test_same_seed_gives_the_same_pair(self, v2_pairs):
         again = _v2(layout="indoor").generate(V2_SEEDS[0])

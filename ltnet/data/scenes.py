@@ -110,6 +110,7 @@ _MASK_SIZE = 128
 _WATER = _PROCEDURAL.index(_texture_water)
 _FOLIAGE = _PROCEDURAL.index(_texture_foliage)
 _NOISE = _PROCEDURAL.index(_texture_noise)
+_FLAT = _PROCEDURAL.index(_texture_flat)
 
 
 # ------------------------------------------------------------------------------------ sampling
@@ -1386,6 +1387,9 @@ class _Builder:
         specular: bool = True,
     ) -> Material:
         rng, cfg = self.rng, self.cfg
+        if kinds is None and natural is None and not background and cfg.flat_prob > 0:
+            if rng.random() < cfg.flat_prob:  # a textureless foreground object
+                kinds, natural = [_FLAT], False
         if natural is None:
             natural = rng.random() < cfg.natural_prob
         perm = (0, 1, 2)

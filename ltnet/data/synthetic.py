@@ -137,6 +137,10 @@ class SyntheticConfig:
             (the nearest render pixel), divided by the factor. 0 (the default) draws nothing
             from the random stream, so scenes stay those of earlier releases.
         supersample: (low, high) render-size factor when a scene is supersampled, >= 1.
+        flat_prob: probability that a foreground object is textureless (a near-uniform colour,
+            shaded like any other): large surfaces with nothing to match inside, whose
+            disparity must come from their edges. 0 (the default) draws nothing from the
+            random stream, so scenes stay those of earlier releases.
     """
 
     height: int = 256
@@ -174,6 +178,7 @@ class SyntheticConfig:
     jpeg_quality: tuple[int, int] = (60, 95)
     supersample_prob: float = 0.0
     supersample: tuple[float, float] = (1.5, 2.5)
+    flat_prob: float = 0.0
 
     def __post_init__(self) -> None:
         # --dataset-arg gives TOML arrays as lists; keep the config hashable and comparable.
@@ -237,7 +242,7 @@ class SyntheticConfig:
         ordered("texture_density")
         if self.texture_density[0] <= 0:
             fail("texture_density", "(low, high) with 0 < low <= high")
-        for name in ("grey_prob", "jpeg_prob", "natural_prob", "blur_prob", "supersample_prob"):
+        for name in ("grey_prob", "jpeg_prob", "natural_prob", "blur_prob", "supersample_prob", "flat_prob"):
             if not 0 <= getattr(self, name) <= 1:
                 fail(name, "a probability in [0, 1]")
         ordered("vignetting")
