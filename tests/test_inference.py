@@ -482,10 +482,12 @@ class TestScale:
 
     @staticmethod
     def _shifted_pair(shift: int) -> tuple[np.ndarray, np.ndarray]:
-        # A texture of 2x2-pixel grains; the right view is the left one moved by `shift` px.
+        # A texture of 4x4-pixel grains (still 2x2 at scale 0.5: resized 1-px noise aliases, and
+        # how well weights match it is not what this tests); the right view is the left one
+        # moved by `shift` px.
         rng = np.random.default_rng(0)
-        grains = (rng.random((96, 160)) * 255).astype(np.uint8)
-        base = np.repeat(np.repeat(grains, 2, axis=0), 2, axis=1)
+        grains = (rng.random((48, 80)) * 255).astype(np.uint8)
+        base = np.repeat(np.repeat(grains, 4, axis=0), 4, axis=1)
         left, right = base[:, :256], base[:, shift : shift + 256]
         return np.ascontiguousarray(np.dstack([left] * 3)), np.ascontiguousarray(np.dstack([right] * 3))
 
