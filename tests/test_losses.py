@@ -65,6 +65,15 @@ class TestLTNetLoss:
         for name, value in expected.items():
             assert parts[name].item() == pytest.approx(value, rel=1e-6), name
 
+    def test_beta_moves_the_quadratic_zone(self):
+        """beta 0.25: an error of 0.5 px is linear (0.5 - 0.125 = 0.375), 2 px gives 1.875."""
+        outputs, batch, _ = hand_case()
+        _, parts = LTNetLoss(MAX_DISP, beta=0.25)(outputs, batch)
+        assert parts["final"].item() == pytest.approx((28 * 0.375 + 2 * 1.875) / 30, rel=1e-6)
+        assert parts["lrr"].item() == pytest.approx(0.375 / 2, rel=1e-6)
+        with pytest.raises(ValueError, match="beta must be > 0"):
+            LTNetLoss(MAX_DISP, beta=0.0)
+
     def test_weights_are_the_papers(self):
         assert OUTPUT_NAMES == ("final", "lrr", "left_8", "left_16", "right_8", "right_16")
         assert LOSS_WEIGHTS == (1.0, 0.3, 0.2, 0.1, 0.2, 0.1)

@@ -687,6 +687,23 @@ class TestWeightAverage:
             make_config(overrides={"dataset": "synthetic", "steps": 1, "ema_decay": 1.5})
 
 
+class TestLossBeta:
+    def test_reaches_the_objective_and_defaults_to_the_papers(self):
+        from ltnet.train.objectives import SupervisedObjective
+
+        base = {"dataset": "synthetic", "steps": 1}
+        assert SupervisedObjective.from_config(make_config(overrides=base)).loss.beta == 1.0
+        assert SupervisedObjective.from_config(make_config(overrides={**base, "loss_beta": 0.2})).loss.beta == 0.2
+        for bad in (0.0, -1.0, float("nan")):
+            with pytest.raises(ValueError, match="--loss-beta must be > 0"):
+                make_config(overrides={**base, "loss_beta": bad})
+
+    def test_cli_option_is_recorded_in_the_run_config(self, data, tmp_path):
+        options = [*tiny(data), "--steps", "1", "--loss-beta", "0.1", "--out", tmp_path / "run"]
+        assert run_cli(["train", *options]) == 0
+        assert json.loads((tmp_path / "run" / "config.json").read_text())["config"]["loss_beta"] == 0.1
+
+
 class TestFastPath:
     def test_channels_last_learns_the_numbers_of_the_plain_path(self, data, tmp_path):
         """The default fast path (channels-last convolutions) and the plain path (--no-channels-last),

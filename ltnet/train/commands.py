@@ -260,6 +260,12 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     opt.add_argument("--weight-decay", type=float, metavar="W", help="Adam weight decay")
     opt.add_argument("--grad-clip", type=float, metavar="NORM", help="clip the gradient norm (omitted: no clipping)")
     opt.add_argument(
+        "--loss-beta",
+        type=float,
+        metavar="PX",
+        help="where the smooth-L1 loss turns linear, pixels (the paper's 1; smaller: closer to L1)",
+    )
+    opt.add_argument(
         "--ema-decay",
         type=float,
         metavar="DECAY",

@@ -112,6 +112,8 @@ class TrainConfig:
             SGDR); 0: one cosine over the whole run.
         weight_decay: Adam's L2 penalty.
         grad_clip: clip the gradient norm to this (None: no clipping).
+        loss_beta: where the supervised smooth-L1 loss turns from quadratic to linear, in pixels
+            (the paper's 1.0; smaller weighs sub-pixel errors more, towards a plain L1).
         out: output folder (checkpoints, log.csv, config.json, summary.json).
         checkpoint_every: write ``last.pt`` every N steps (and at the end).
         snapshot_every: also keep ``step_<N>.pt`` every N steps (0: never).
@@ -168,6 +170,7 @@ class TrainConfig:
     cycle_steps: int = 0
     weight_decay: float = 0.0
     grad_clip: float | None = None
+    loss_beta: float = 1.0
     out: str = "runs/train"
     checkpoint_every: int = 500
     snapshot_every: int = 5000
@@ -264,6 +267,8 @@ class TrainConfig:
             raise ValueError(f"--gamma must be > 0, got {gamma}")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ValueError(f"--grad-clip must be > 0, got {self.grad_clip}")
+        if not (self.loss_beta > 0 and math.isfinite(self.loss_beta)):
+            raise ValueError(f"--loss-beta must be > 0 (pixels), got {self.loss_beta}")
         if self.weight_decay < 0:
             raise ValueError(f"--weight-decay must be >= 0, got {self.weight_decay}")
         if self.patience < 0:
@@ -425,6 +430,7 @@ _FLOAT = {
     "min_lr",
     "weight_decay",
     "grad_clip",
+    "loss_beta",
     "ema_decay",
     "stage2_lr",
     "label_png_scale",

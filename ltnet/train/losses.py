@@ -153,6 +153,7 @@ class LTNetLoss(nn.Module):
         max_disp: ground truth at or above this (pixels) is not supervised.
         weights: the six weights, in :data:`OUTPUT_NAMES` order. Default: :data:`LOSS_WEIGHTS`.
         rounding: forward-warp rounding used when the right view's ground truth must be derived.
+        beta: where each term turns from quadratic to linear, pixels. Default: the paper's 1.0.
 
     Call with ``(outputs, batch)``: ``outputs`` the list of six predictions, ``batch`` a mapping
     with at least ``disp`` and ``valid``. Returns ``(loss, parts)``: the scalar to minimise and a
@@ -168,8 +169,16 @@ class LTNetLoss(nn.Module):
         0.125
     """
 
-    def __init__(self, max_disp: float, weights: Sequence[float] = LOSS_WEIGHTS, rounding: str = "nearest") -> None:
+    def __init__(
+        self,
+        max_disp: float,
+        weights: Sequence[float] = LOSS_WEIGHTS,
+        rounding: str = "nearest",
+        beta: float = SMOOTH_L1_BETA,
+    ) -> None:
         super().__init__()
+        if not beta > 0:
+            raise ValueError(f"LTNetLoss: beta must be > 0 pixels, got {beta}")
         if len(weights) != len(OUTPUT_NAMES):
             raise ValueError(f"LTNetLoss: weights must have {len(OUTPUT_NAMES)} values, got {len(weights)}")
         if not max_disp > 0:
@@ -177,6 +186,7 @@ class LTNetLoss(nn.Module):
         self.max_disp = float(max_disp)
         self.weights = tuple(float(w) for w in weights)
         self.rounding = rounding
+        self.beta = float(beta)
 
     def _targets(
         self, batch: Mapping[str, Any], low_size: Sequence[int]
@@ -231,7 +241,7 @@ class LTNetLoss(nn.Module):
         parts: dict[str, torch.Tensor] = {}
         for pred, name, weight, target_key in zip(preds, OUTPUT_NAMES, self.weights, _TARGETS):
             target, mask = targets[target_key]
-            term = smooth_l1(pred, target.to(pred.dtype), mask)
+            term = smooth_l1(pred, target.to(pred.dtype), mask, self.beta)
             total = total + weight * term
             parts[name] = term.detach()
         with torch.no_grad():

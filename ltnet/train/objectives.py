@@ -44,7 +44,7 @@ import torch.nn as nn
 from ltnet.model.constants import PRECISIONS
 
 from .config import TrainConfig
-from .losses import OUTPUT_NAMES, LTNetLoss
+from .losses import OUTPUT_NAMES, SMOOTH_L1_BETA, LTNetLoss
 
 __all__ = ["Objective", "SupervisedObjective", "SelfSupervisedObjective", "SUPERVISION_KEYS", "model_device"]
 
@@ -93,6 +93,7 @@ class SupervisedObjective(Objective):
         rounding: forward-warp rounding of the derived right-view ground truth.
         precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the loss is
             computed in float32 either way).
+        beta: the smooth-L1 loss's quadratic-to-linear point, pixels (the paper's 1.0).
 
     Components: the six weighted terms (:data:`~ltnet.train.losses.OUTPUT_NAMES`) and ``epe``
     of the final output (also on the progress bar).
@@ -102,16 +103,19 @@ class SupervisedObjective(Objective):
     components = (*OUTPUT_NAMES, "epe")
     progress = ("epe",)
 
-    def __init__(self, max_disp: int, rounding: str = "nearest", precision: str = "fp32") -> None:
+    def __init__(
+        self, max_disp: int, rounding: str = "nearest", precision: str = "fp32", beta: float = SMOOTH_L1_BETA
+    ) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"SupervisedObjective: precision must be one of {PRECISIONS}, got {precision!r}")
-        self.loss = LTNetLoss(max_disp, rounding=rounding)
+        self.loss = LTNetLoss(max_disp, rounding=rounding, beta=beta)
         self.precision = precision
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> SupervisedObjective:
-        """The objective of a :class:`~ltnet.train.config.TrainConfig` (max_disp, warp rounding, precision)."""
-        return cls(config.max_disp, rounding=config.warp_rounding, precision=config.precision)
+        """The objective of a :class:`~ltnet.train.config.TrainConfig` (max_disp, warp rounding, precision,
+        loss beta)."""
+        return cls(config.max_disp, rounding=config.warp_rounding, precision=config.precision, beta=config.loss_beta)
 
     def __call__(self, model: nn.Module, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         device = model_device(model)
