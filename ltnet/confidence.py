@@ -23,6 +23,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ltnet.model.layers import grid_sample_border
+
 __all__ = ["LR_SCALE_PX", "CUES", "left_right_agreement", "confidence_from_views"]
 
 # Pixels of left-right disagreement at which the agreement cue falls to 1/e: about the error
@@ -59,7 +61,7 @@ def left_right_agreement(disp: torch.Tensor, disp_right: torch.Tensor, scale: fl
     grid_x = (target + 0.5) / width * 2 - 1
     grid_y = ((rows + 0.5) / height * 2 - 1).expand_as(grid_x)
     grid = torch.stack((grid_x, grid_y), dim=-1).squeeze(1)  # (B, H, W, 2)
-    seen = F.grid_sample(disp_right, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    seen = grid_sample_border(disp_right, grid, align_corners=False)
     inside = (target >= 0) & (target <= width - 1)
     return torch.where(inside, torch.exp(-(disp - seen).abs() / scale), torch.zeros_like(disp))
 

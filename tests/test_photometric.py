@@ -111,6 +111,20 @@ class TestReconstruct:
         torch.testing.assert_close(disp.grad[..., 4:], torch.full_like(disp.grad[..., 4:], -3 / 40), atol=1e-5, rtol=0)
         assert source.grad.abs().sum() > 0
 
+    def test_a_nan_disparity_backpropagates_without_crashing(self):
+        # torch's CPU grid_sample backward segfaulted on NaN positions (an AVX2 machine, adaptation
+        # at lr 1); the finite pixels keep their gradient, the NaN ones get none.
+        left, right = ramp_pair()
+        disp = constant_disp(2.5, left)
+        disp[..., 0, 5:9] = float("nan")
+        disp.requires_grad_()
+        image, _ = reconstruct(right, disp, to="left")
+        image[..., 10:].sum().backward()
+        torch.testing.assert_close(
+            disp.grad[..., 10:], torch.full_like(disp.grad[..., 10:], -3 / 40), atol=1e-5, rtol=0
+        )
+        assert (disp.grad[..., 0, 5:9] == 0).all()
+
 
 # ------------------------------------------------------------------------ appearance terms
 

@@ -18,6 +18,7 @@ __all__ = [
     "LEAKY_SLOPE",
     "BasicConv",
     "Conv2x",
+    "grid_sample_border",
     "leaky_relu",
 ]
 
@@ -33,6 +34,21 @@ _Size = int | Sequence[int]
 def leaky_relu(x: torch.Tensor) -> torch.Tensor:
     """LeakyReLU with the BasicConv slope (not in place: the input may be needed by autograd)."""
     return F.leaky_relu(x, LEAKY_SLOPE)
+
+
+def grid_sample_border(image: torch.Tensor, grid: torch.Tensor, align_corners: bool) -> torch.Tensor:
+    """``F.grid_sample``, bilinear with border padding, safe to differentiate when a sampling
+    position is NaN (a diverging disparity).
+
+    torch's CPU backward kernel segfaults on a NaN position (pytorch/pytorch#19826, #24823; hit on
+    an AVX2 CPU when adaptation at a huge learning rate wrecked the weights); its forward and
+    infinite positions are safe. Where a gradient is wanted, NaN positions become the centre and
+    get no gradient (``nan_to_num``'s gradient is zero there); the loss they feed is NaN anyway
+    through the disparity itself, which the training guards catch.
+    """
+    if grid.requires_grad:
+        grid = torch.nan_to_num(grid, nan=0.0)
+    return F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=align_corners)
 
 
 class BasicConv(nn.Module):

@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .layers import BasicConv
+from .layers import BasicConv, grid_sample_border
 
 __all__ = [
     "NORM_EPS",
@@ -195,7 +195,7 @@ def warp_right_to_left(right: torch.Tensor, disp: torch.Tensor) -> torch.Tensor:
     grid_x = 2 * (xs.view(1, 1, W) - disp[:, 0] / W) - 1
     grid_y = (2 * ys.view(1, H, 1) - 1).expand(B, H, W)
     grid = torch.stack((grid_x, grid_y), dim=-1)
-    return F.grid_sample(right, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return grid_sample_border(right, grid, align_corners=True)
 
 
 def _refine_stem(in_channels: int) -> nn.Sequential:

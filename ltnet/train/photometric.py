@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from ltnet.model.layers import grid_sample_border
+
 from .losses import SMOOTH_L1_BETA, smooth_l1
 
 __all__ = [
@@ -174,7 +176,7 @@ def reconstruct(source: torch.Tensor, disp: torch.Tensor, to: str) -> tuple[torc
         grid_x = position[:, 0] * (2.0 / (width - 1)) - 1.0
         grid_y = torch.linspace(-1.0, 1.0, height, device=source.device).view(1, height, 1).expand_as(grid_x)
         grid = torch.stack((grid_x, grid_y), dim=-1)
-        image = F.grid_sample(source, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        image = grid_sample_border(source, grid, align_corners=True)
         return image, _inside(position.detach(), width)
 
 

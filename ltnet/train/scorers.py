@@ -32,6 +32,7 @@ Example: score by a held-out loss (what a self-supervised adaptation keeps its b
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -96,7 +97,7 @@ class PhotometricScorer(Scorer):
     size, RGB in [0, 1]), the mean error of the left image rebuilt from the right one at the
     network's disparity, on the pixels the loss keeps (inside the image, not occluded), averaged
     over the pairs. Lower is better: ``best.pt`` holds the weights that explain the held-out
-    pairs best.
+    pairs best. A pair whose disparity is not finite, or that keeps no pixel, scores infinity.
 
     Args:
         objective: the :class:`~ltnet.train.objectives.SelfSupervisedObjective` of the run (its
@@ -124,7 +125,12 @@ class PhotometricScorer(Scorer):
             disp, disp_right = self.objective.disparities(model, left, right)
             rebuilt, inside = reconstruct(right, disp, to="left")
             mask = loss.view_mask(left, right, disp, rebuilt, inside, "left", disp_right)
-            errors.append(float(masked_mean(photometric_error(left, rebuilt, loss.alpha), mask)))
+            if not bool(torch.isfinite(disp).all()) or not bool(mask.any()):
+                # Diverged weights keep no pixel, and a mean over none is 0: score them worst
+                # so that they can never become best.pt.
+                errors.append(math.inf)
+            else:
+                errors.append(float(masked_mean(photometric_error(left, rebuilt, loss.alpha), mask)))
             kept.append(float(mask.float().mean()))
         return {
             "photometric": sum(errors) / max(len(errors), 1),
