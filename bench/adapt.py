@@ -38,6 +38,7 @@ import torch
 from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
 from ltnet.model import load_model
+from ltnet.precision import autocast_precision
 from ltnet.train.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
 from ltnet.train.distill import sgbm_disparity
 
@@ -275,7 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--precision", default=DEFAULT_PRECISION, choices=("fp32", "bf16"))
+    parser.add_argument("--precision", default=DEFAULT_PRECISION, choices=("auto", "fp32", "bf16"))
     parser.add_argument("--pairs", default=",".join(PAIRS), help=f"comma-separated, from {PAIRS}")
     parser.add_argument("--steps", default=",".join(map(str, STEP_COUNTS)), help="step counts of the steps table")
     parser.add_argument("--choices", action="store_true", help="run the design-choice table instead")
@@ -285,6 +286,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     global VERBOSE
     VERBOSE = args.verbose
+    args.precision = autocast_precision(args.precision, "cpu")  # rows name what ran
     torch.set_num_threads(args.threads)
     model = load_model(args.weights, max_disp=args.max_disp)
     pairs = [Pair(name) for name in args.pairs.split(",")]

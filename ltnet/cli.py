@@ -30,7 +30,7 @@ from typing import Any
 from .exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
 from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE
-from .precision import INFERENCE_PRECISIONS
+from .precision import PRECISION_CHOICES
 
 __all__ = [
     "SUBCOMMANDS",
@@ -135,7 +135,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
     model.add_argument(
         "--precision",
-        choices=INFERENCE_PRECISIONS,
+        choices=PRECISION_CHOICES,
         default="auto",
         help="bf16 runs under CPU autocast; auto: bf16 where the CPU has AMX or AVX512-BF16, else fp32 "
         "(`ltnet info` says which) (default: %(default)s)",

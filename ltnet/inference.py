@@ -43,7 +43,7 @@ from .model.loading import (
     default_weights_available,
     load_model,
 )
-from .precision import INFERENCE_PRECISIONS, resolve_precision
+from .precision import PRECISION_CHOICES, resolve_precision
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -159,10 +159,11 @@ class StereoMatcher:
             ``max_disp``. Default: 192.
         precision: "auto", "fp32", or "bf16" to run under ``torch.autocast("cpu",
             dtype=torch.bfloat16)`` (faster on CPUs with AMX / AVX512-BF16, emulated and slower
-            elsewhere; bf16 keeps 8 significant bits, so disparities move by a fraction of a
-            pixel: within 0.05 px EPE of fp32 on the validation pairs). "auto" picks bf16 where
-            the CPU runs it natively and fp32 elsewhere (:func:`ltnet.precision.resolve_precision`;
-            ``ltnet info`` says what it picks here). Default: "auto".
+            on other AVX-512 CPUs, refused where oneDNN cannot run it, as on AVX2-only CPUs; bf16
+            keeps 8 significant bits, so disparities move by a fraction of a pixel: within 0.05 px
+            EPE of fp32 on the validation pairs). "auto" picks bf16 where the CPU runs it natively
+            and fp32 elsewhere (:func:`ltnet.precision.resolve_precision`; ``ltnet info`` says what
+            it picks here). Default: "auto".
         threads: torch intra-op threads for each :meth:`compute` call; the caller's setting is
             restored afterwards. None keeps whatever the process uses. Note that
             ``torch.set_num_threads`` is process-wide: do not run matchers with different
@@ -273,8 +274,8 @@ class StereoMatcher:
         return matcher
 
     def _set_options(self, precision: str, threads: int | None, optimize: bool) -> None:
-        if precision not in INFERENCE_PRECISIONS:
-            raise ValueError(f"StereoMatcher: precision must be one of {INFERENCE_PRECISIONS}, got {precision!r}")
+        if precision not in PRECISION_CHOICES:
+            raise ValueError(f"StereoMatcher: precision must be one of {PRECISION_CHOICES}, got {precision!r}")
         if threads is not None:
             if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
                 raise TypeError(f"StereoMatcher: threads must be an int or None, got {type(threads).__name__}")
@@ -284,7 +285,10 @@ class StereoMatcher:
         if not isinstance(optimize, bool):
             raise TypeError(f"StereoMatcher: optimize must be a bool, got {type(optimize).__name__}")
         # The precision that runs ("auto" resolved), and why it was chosen.
-        self.precision, self.precision_reason = resolve_precision(precision)
+        try:
+            self.precision, self.precision_reason = resolve_precision(precision)
+        except ValueError as error:  # bf16 where oneDNN cannot run it
+            raise ValueError(f"StereoMatcher: {error}") from None
         self.threads = threads
         self.optimize = optimize
 

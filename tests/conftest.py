@@ -13,6 +13,18 @@ from op_cases import DTYPES, FULL_PRECISION_DTYPES, TOLERANCES, dtype_id
 SHARED_ENV = "LTNET_SHARED"
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "bf16_inference: runs bf16 inference (skipped where oneDNN cannot run it)")
+
+
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("bf16_inference"):
+        from ltnet.precision import bf16_inference_supported
+
+        if not bf16_inference_supported():
+            pytest.skip("bf16 inference: this CPU has neither AVX512 BW/VL/DQ nor AVX-NE-CONVERT (oneDNN refuses it)")
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     """The project's shared folder (data, reference outputs, weights): $LTNET_SHARED or ../shared."""

@@ -172,6 +172,15 @@ def test_default_sgbm_anchors_enter_the_loss(model, pair):
     assert "anchors" not in off.record.parts[0]
 
 
+def test_auto_records_the_precision_that_ran(monkeypatch, model, pair):
+    import ltnet.precision
+
+    monkeypatch.setattr(ltnet.precision, "bf16_hardware", lambda: None)  # a CPU that would emulate bf16
+    assert adapt_to_pair(model, *pair, steps=1, lr=1e-4, precision="auto").record.precision == "fp32"
+    monkeypatch.setattr(ltnet.precision, "bf16_hardware", lambda: "amx_bf16")
+    assert adapt_to_pair(model, *pair, steps=1, lr=1e-4, precision="auto").record.precision == "bf16"
+
+
 def test_bf16_runs_and_stays_finite(model, pair):
     result = adapt_to_pair(model, *pair, steps=2, lr=1e-4, precision="bf16")
     assert result.disp.dtype == torch.float32 and bool(torch.isfinite(result.disp).all())

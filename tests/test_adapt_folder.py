@@ -93,13 +93,23 @@ class TestFolderRun:
         assert summary["held_out_after"] == summary["held_out_before"]
         assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(weights))
 
+    def test_diverged_weights_score_worst_not_zero(self, folders, weights):
+        # NaN weights keep no pixel; a mean over no pixels must not pass for a perfect score.
+        model = LTNet.load(weights).eval()
+        with torch.no_grad():
+            for parameter in model.parameters():
+                parameter.fill_(float("nan"))
+        held = _held_out_dataset(folders, ["000", "001"])
+        scored = PhotometricScorer(SelfSupervisedObjective(MAX_DISP, precision="fp32"))(model, held, "cpu")
+        assert scored["photometric"] == float("inf") and scored["pairs"] == 2
+
     def test_adapted_weights_are_the_best_held_out_ones(self, tmp_path, folders, weights):
         summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)
         if summary["kept_start"]:
             pytest.skip("no step beat the start on this tiny run (checked by the guard-rail test)")
         assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(tmp_path / "run" / "best.pt"))
         # best.pt's held-out score, recomputed, is the summary's
-        objective = SelfSupervisedObjective(MAX_DISP, precision="bf16")
+        objective = SelfSupervisedObjective(MAX_DISP, precision="auto")  # the run's default
         held = _held_out_dataset(folders, summary["held_out_names"])
         rescored = PhotometricScorer(objective)(LTNet.load(tmp_path / "run" / "best.pt").eval(), held, "cpu")
         assert rescored["photometric"] == pytest.approx(summary["held_out_after"], rel=1e-3)
@@ -187,7 +197,7 @@ class TestAdaptCommand:
 
 class TestMatcherAdaptation:
     def test_adapted_compute_leaves_the_model_and_matches_adapt_to_pair(self, weights):
-        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, precision="bf16")
+        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2)
         before = {k: v.clone() for k, v in matcher.model.state_dict().items()}
         left, right = _scene(7)
         disparity = matcher.compute(left, right)
@@ -200,11 +210,11 @@ class TestMatcherAdaptation:
         def tensor(rgb):
             return torch.from_numpy(rgb.astype(np.float32) / 255).permute(2, 0, 1)[None]
 
-        expected = adapt_to_pair(matcher.model, tensor(left), tensor(right), steps=2, precision="bf16").disp
+        expected = adapt_to_pair(matcher.model, tensor(left), tensor(right), steps=2, precision=matcher.precision).disp
         np.testing.assert_allclose(disparity, expected[0, 0].float().numpy(), atol=1e-3)
 
     def test_carry_starts_the_next_pair_from_the_adapted_weights(self, weights):
-        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, adapt_carry=True, precision="bf16")
+        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, adapt_carry=True)
         matcher.compute(*_scene(7))
         carried = matcher._adapted
         assert carried is not None and carried is not matcher.model

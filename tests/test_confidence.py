@@ -74,7 +74,7 @@ def _pair(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TestMatcher:
-    @pytest.mark.parametrize("precision", ["fp32", "bf16"])
+    @pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=pytest.mark.bf16_inference)])
     def test_the_disparity_is_the_plain_computes_and_the_confidence_a_map_in_0_1(self, random_matcher, precision):
         random_matcher.precision = precision
         left, right = _pair()
@@ -100,7 +100,7 @@ class TestMatcher:
     def test_with_test_time_adaptation(self, tmp_path):
         torch.manual_seed(0)
         LTNet(max_disp=MAX_DISP).save(tmp_path / "w.pt")
-        matcher = StereoMatcher(tmp_path / "w.pt", max_disp=MAX_DISP, adapt_steps=1, precision="bf16")
+        matcher = StereoMatcher(tmp_path / "w.pt", max_disp=MAX_DISP, adapt_steps=1)
         disparity, confidence = matcher.compute(*_pair(), return_confidence=True)
         assert disparity.shape == confidence.shape == (HEIGHT, WIDTH)
         assert 0 <= confidence.min() and confidence.max() <= 1
@@ -113,12 +113,11 @@ def test_the_confident_half_of_the_shipped_weights_has_a_much_lower_error():
     valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PreliminaryWeightsWarning)
-        disparity, confidence = StereoMatcher(max_disp=192, precision="bf16").compute(
-            left, right, return_confidence=True
-        )
+        disparity, confidence = StereoMatcher(max_disp=192).compute(left, right, return_confidence=True)
     error, conf = np.abs(disparity - np.nan_to_num(gt))[valid], confidence[valid]
     confident = conf >= np.median(conf)
-    # measured 3.9x (bf16) for the weights shipped in run 2; python -m bench.confidence has the table
+    # measured 3.9x (bf16) for the weights shipped in run 2; "auto" is bf16 on AMX CPUs, fp32
+    # elsewhere; python -m bench.confidence has the table
     assert error[~confident].mean() > 2 * error[confident].mean()
 
 

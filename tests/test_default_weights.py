@@ -73,6 +73,7 @@ def _teddy(shared_dir):
 
 
 @pytest.mark.parametrize("pair", ["motorcycle", "teddy"])
+@pytest.mark.bf16_inference
 def test_bf16_inference_stays_within_0_05_px_epe_of_fp32(pair, request):
     # The goal for the shipped weights (the disparity regression stays float32 under bf16). The
     # SceneFlow frame is left out: its EPE moves by px with rounding alone (docs/default_weights.md).

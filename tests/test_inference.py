@@ -149,6 +149,7 @@ class TestCompute:
         assert probe_matcher.model.calls[-1]["inference_mode"]
         assert not probe_matcher.model.calls[-1]["autocast"]
 
+    @pytest.mark.bf16_inference
     def test_bf16_runs_under_cpu_autocast_and_returns_float32(self):
         matcher = StereoMatcher.from_model(Probe(), precision="bf16")
         disp = matcher.compute(*rgb_pair())
@@ -157,6 +158,7 @@ class TestCompute:
         assert disp.dtype == np.float32
         assert not torch.is_autocast_enabled("cpu")
 
+    @pytest.mark.bf16_inference
     def test_bf16_real_model_runs(self, real_matcher):
         matcher = StereoMatcher.from_model(real_matcher.model, precision="bf16", threads=1)
         disp = matcher.compute(*rgb_pair())
@@ -404,6 +406,7 @@ class TestOptimizedRuntime:
         left, right = rgb_pair()
         np.testing.assert_allclose(real_matcher.compute(left, right), plain.compute(left, right), rtol=0, atol=1e-3)
 
+    @pytest.mark.bf16_inference
     def test_rebuilds_the_network_when_its_sources_change(self):
         from ltnet.model.layers import BasicConv
 

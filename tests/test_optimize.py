@@ -190,6 +190,7 @@ class TestGoldenModel:
             converted += wide
         assert converted > 0
 
+    @pytest.mark.bf16_inference
     def test_bf16_drift_from_fp32_is_bounded(self, golden):
         io, model = golden["io"], golden["model"]
         optimized = optimize_for_inference(model, precision="bf16")
@@ -275,6 +276,7 @@ def test_caller_in_train_mode_stays_in_train_mode():
     assert not optimized.training and not optimized.use_bn
 
 
+@pytest.mark.bf16_inference
 def test_bf16_model_also_runs_outside_autocast():
     torch.manual_seed(0)
     layer = _randomise_batchnorms(nn.Sequential(BasicConv(16, 16, 3, 1, 1), nn.Conv2d(16, 1, 1)))
@@ -287,6 +289,7 @@ def test_bf16_model_also_runs_outside_autocast():
     torch.testing.assert_close(out.float(), expected, rtol=0.05, atol=0.1)
 
 
+@pytest.mark.bf16_inference
 def test_deep_copy_of_optimised_model_keeps_working():
     layer = _randomise_batchnorms(BasicConv(16, 16, 3, 1, 1))
     optimized = optimize_for_inference(layer, precision="bf16")
@@ -348,6 +351,7 @@ def test_fused_fp32_layer_matches_the_original(make, shape):
 
 
 @pytest.mark.parametrize("make, shape", FUSABLE_LAYERS, ids=FUSABLE_IDS)
+@pytest.mark.bf16_inference
 def test_fused_bf16_layer_stays_within_bf16_rounding_of_fp32(make, shape):
     # bf16 keeps 8 significant bits (0.4 % relative rounding per value): the fused layer and the
     # unfused one both stay within 1 % of the fp32 output on average. (The fused add takes the
@@ -430,6 +434,7 @@ torch.testing.assert_close(out, expected, rtol=0.05, atol=0.1)
 """
 
 
+@pytest.mark.bf16_inference
 def test_bf16_strided_3d_convolution_with_a_1_wide_output_is_right():
     # oneDNN's bf16 kernel leaves rows of such an output unwritten (the hourglass of a 32-px-wide
     # pair); MALLOC_PERTURB_ fills fresh memory with garbage so that unwritten rows cannot pass.

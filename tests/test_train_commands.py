@@ -13,7 +13,8 @@ import textwrap
 
 import pytest
 
-from ltnet.model.constants import PRECISIONS, WARP_ROUNDINGS
+from ltnet.model.constants import WARP_ROUNDINGS
+from ltnet.precision import PRECISION_CHOICES
 from ltnet.train import commands
 from ltnet.train.config import DEVICES, SCHEDULES, DistillConfig, TrainConfig
 
@@ -127,7 +128,7 @@ def test_choices_come_from_their_homes():
 
     _, parsers = build()
     assert tuple(option(parsers["train"], "--warp-rounding").choices) == WARP_ROUNDINGS
-    assert tuple(option(parsers["train"], "--precision").choices) == PRECISIONS
+    assert tuple(option(parsers["train"], "--precision").choices) == PRECISION_CHOICES
     assert tuple(option(parsers["train"], "--schedule").choices) == tuple(SCHEDULES)
     for name in ("train", "evaluate", "teacher-labels"):
         assert tuple(option(parsers[name], "--device").choices) == DEVICES

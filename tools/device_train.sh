@@ -35,7 +35,7 @@ echo "device_train: training for $train_s s into $run" >&2
   --dataset synthetic --dataset-arg scene=v2 --dataset-arg max_disp=192 \
   --steps 100000 --batch-size 8 --crop 256 512 --max-disp 192 \
   --schedule cosine --lr 2e-4 --min-lr 2e-5 --cycle-steps 400 --warmup-steps 20 --ema-decay 0.998 \
-  --precision bf16 --no-jitter --init-weights "$repo/ltnet/weights/ltnet_default.pt" \
+  --precision auto --no-jitter --init-weights "$repo/ltnet/weights/ltnet_default.pt" \
   --workers "$(($(nproc) - 2))" --checkpoint-every 100 --snapshot-every 200 --keep-snapshots 0 \
   --log-every 10 --out "$run" --no-progress "$@" &
 trainer=$!

@@ -4,7 +4,8 @@
 # (docs/synthetic_v2.md) with disparities over the network's whole range, batch 2 of 192x384 crops,
 # Adam with cosine warm restarts, an exponential moving average of the weights (the EMA snapshots
 # ema_step_<N>.pt are what bench.checkpoints scores and what ships), the forward pass under bf16
-# autocast, the channels-last fast path. docs/default_weights.md records the runs and their scores.
+# autocast where the hardware runs bf16 natively (--precision auto; fp32 elsewhere, where emulated
+# bf16 is many times slower), the channels-last fast path. docs/default_weights.md records the runs.
 #   tools/train_default.sh [OUT_DIR] [STEPS] [extra ltnet train options...]
 # With no --init-weights among the extra options it continues from the shipped weights. On a
 # machine with CUDA the same command trains on the GPU (the operators use their plain-torch
@@ -21,5 +22,5 @@ export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
 exec "${LTNET_BIN:-.venv/bin}/ltnet" train --dataset synthetic --dataset-arg scene=v2 --dataset-arg max_disp=192 \
   --steps "$steps" --batch-size 2 --crop 192 384 --max-disp 192 \
   --schedule cosine --lr 3e-4 --min-lr 3e-5 --cycle-steps 600 --warmup-steps 20 --ema-decay 0.998 \
-  --precision bf16 --no-jitter "${init[@]}" --workers 1 --checkpoint-every 50 --snapshot-every 200 \
+  --precision auto --no-jitter "${init[@]}" --workers 1 --checkpoint-every 50 --snapshot-every 200 \
   --keep-snapshots 0 --log-every 10 --out "$out" --resume --no-progress "$@"

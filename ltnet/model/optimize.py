@@ -431,11 +431,18 @@ def optimize_for_inference(
         the optimised copy, in eval mode, same class as ``model``.
 
     Raises:
-        ValueError: ``precision`` is unknown, or a declared (conv, BN) pair cannot be folded.
+        ValueError: ``precision`` is unknown or is "bf16" on a CPU that cannot run it
+            (:func:`ltnet.precision.bf16_inference_supported`), or a declared (conv, BN) pair
+            cannot be folded.
         TypeError: a declared pair names a module that is not a convolution / BatchNorm.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"optimize_for_inference: precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "bf16":
+        from ltnet.precision import BF16_UNSUPPORTED, bf16_inference_supported
+
+        if not bf16_inference_supported():
+            raise ValueError(f"optimize_for_inference: {BF16_UNSUPPORTED}")
     optimized = copy.deepcopy(model).eval()
     optimized.requires_grad_(False)
     with torch.no_grad():

@@ -41,7 +41,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ltnet.model.constants import COST_SCALE, IMAGENET_MEAN, IMAGENET_STD, PRECISIONS, pad_to_network
+from ltnet.model.constants import COST_SCALE, IMAGENET_MEAN, IMAGENET_STD, pad_to_network
+from ltnet.precision import PRECISION_CHOICES, autocast_precision
 
 from .config import AdaptConfig
 from .photometric import SelfSupervisedLoss, masked_mean, photometric_error, reconstruct
@@ -90,7 +91,7 @@ PARAMETER_SETS: dict[str, tuple[str, ...] | None] = {
 # The defaults, chosen by `python -m bench.adapt --choices` (README, "Test-time adaptation").
 DEFAULT_STEPS = 30
 DEFAULT_LR = 5e-5
-DEFAULT_PRECISION = "bf16"
+DEFAULT_PRECISION = "auto"  # bf16 where the hardware runs it natively
 DEFAULT_PARAMETERS = "all"
 # Weight of the SGBM anchors in the default loss (smooth-L1 per anchored pixel).
 DEFAULT_ANCHOR_WEIGHT = 0.1
@@ -133,7 +134,7 @@ class AdaptationRecord:
             choice comes from the steps before), or None.
         parameters: the parameter set that adapted (a :data:`PARAMETER_SETS` key).
         trainable: how many scalars adapted.
-        precision: "fp32" or "bf16".
+        precision: "fp32" or "bf16" (what ran; "auto" resolved).
         lr: the learning rate.
     """
 
@@ -298,8 +299,9 @@ def adapt_to_pair(
         right: (B, 3, H, W) right image, same kind.
         steps: Adam steps, >= 0 (0: the model's own prediction). Default: 30.
         lr: Adam's learning rate, > 0. Default: 5e-5.
-        precision: "fp32", or "bf16" for the forward and backward under bfloat16 autocast (the
-            weights, Adam and the loss stay float32). Default: "bf16".
+        precision: "fp32", "bf16" for the forward and backward under bfloat16 autocast (the
+            weights, Adam and the loss stay float32), or "auto": bf16 where the images' device
+            runs it natively (:func:`ltnet.precision.autocast_precision`). Default: "auto".
         loss: the self-supervised loss. Default: :func:`default_loss`.
         parameters: which modules adapt, a :data:`PARAMETER_SETS` key: "all",
             "after_backbone", "after_cost" or "final_refinement". Default: "all".
@@ -334,8 +336,9 @@ def adapt_to_pair(
         raise ValueError(f"{fn}: steps must be an int >= 0, got {steps!r}")
     if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
         raise ValueError(f"{fn}: lr must be a finite number > 0, got {lr!r}")
-    if precision not in PRECISIONS:
-        raise ValueError(f"{fn}: precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision not in PRECISION_CHOICES:
+        raise ValueError(f"{fn}: precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+    precision = autocast_precision(precision, left.device)
     if not (
         isinstance(weight_change_penalty, (int, float))
         and math.isfinite(weight_change_penalty)

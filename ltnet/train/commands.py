@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from ltnet.exit_codes import EXIT_INTERRUPTED, EXIT_OK
-from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.model.constants import DISP_MULTIPLE, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.precision import PRECISION_CHOICES
 
 from .config import (
     ADAM_BETAS,
@@ -293,8 +294,8 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--device", choices=DEVICES, help="auto: CUDA when available")
     run.add_argument(
         "--precision",
-        choices=PRECISIONS,
-        help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32",
+        choices=PRECISION_CHOICES,
+        help="bf16: forward pass under bfloat16 autocast, losses and optimiser in float32; auto: bf16 where native",
     )
     run.add_argument(
         "--no-channels-last",
@@ -756,7 +757,12 @@ def add_adapt_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         metavar="W",
         help="weight of the L2 pull towards the starting weights",
     )
-    parser.add_argument("--precision", choices=PRECISIONS, default=d.precision, help="autocast precision")
+    parser.add_argument(
+        "--precision",
+        choices=PRECISION_CHOICES,
+        default=d.precision,
+        help="autocast precision (auto: bf16 where native)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed, help="the split, the crops and their order")
     parser.add_argument("--restart", action="store_true", help="start over a run found in OUT instead of resuming it")
     parser.add_argument("--threads", type=int, metavar="N", help="torch threads (omitted: torch's default)")

@@ -35,7 +35,8 @@ from typing import Any
 
 import tomllib
 
-from ltnet.model.constants import DISP_MULTIPLE, PRECISIONS, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.model.constants import DISP_MULTIPLE, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.precision import PRECISION_CHOICES
 
 __all__ = [
     "TrainConfig",
@@ -125,9 +126,11 @@ class TrainConfig:
         threads: torch intra-op threads (None: torch's default).
         seed: seeds the initialisation, the data order and the augmentations.
         device: "auto" (CUDA when available), "cpu" or "cuda".
-        precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the losses,
-            the disparity regressions and the optimiser stay float32); about 1.5x faster on CPUs
-            with AVX-512 BF16 / AMX, measured 1.98 vs 3.08 s per step at 2x192x384.
+        precision: "fp32", "bf16" for the forward pass under bfloat16 autocast (the losses,
+            the disparity regressions and the optimiser stay float32), or "auto": bf16 where the
+            device runs it natively, fp32 elsewhere (:func:`ltnet.precision.autocast_precision`).
+            bf16 is about 1.5x faster on CPUs with AMX (1.98 vs 3.08 s per step at 2x192x384)
+            and far slower where it is emulated.
         ema_decay: keep an exponential moving average of the weights with this decay (e.g.
             0.999; 0: none). The average is what validation scores and what ``best.pt``,
             ``final.pt`` and ``ema_step_<N>.pt`` (beside each snapshot) hold.
@@ -236,8 +239,8 @@ class TrainConfig:
             raise ValueError(f"--warp-rounding must be one of {WARP_ROUNDINGS}, got {self.warp_rounding!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"--precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"--precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
         for name in (
             "steps",
             "epochs",
@@ -358,7 +361,7 @@ class AdaptConfig:
         val_every: score the held-out pairs every N steps.
         patience: stop after N scores in a row without a better one (0: never).
         weight_change_penalty: weight of the L2 pull towards the starting weights.
-        precision: "fp32" or "bf16" autocast.
+        precision: "fp32", "bf16" autocast, or "auto" (bf16 where the device runs it natively).
         seed: the split, the crops and their order.
     """
 
@@ -371,7 +374,7 @@ class AdaptConfig:
     val_every: int = 25
     patience: int = 4
     weight_change_penalty: float = 1e-3
-    precision: str = "bf16"
+    precision: str = "auto"
     seed: int = 0
 
     def validate(self) -> None:
@@ -387,8 +390,8 @@ class AdaptConfig:
             raise ValueError(f"--held-out must be in (0, 1), got {self.held_out}")
         if not self.weight_change_penalty >= 0:
             raise ValueError(f"--weight-change-penalty must be >= 0, got {self.weight_change_penalty}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"--precision must be one of {', '.join(PRECISION_CHOICES)}, got {self.precision!r}")
         _positive_multiple("max-disp", self.max_disp, DISP_MULTIPLE)
         for value in self.crop:
             _positive_multiple("crop", value, SIZE_MULTIPLE)

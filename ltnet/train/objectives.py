@@ -41,7 +41,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from ltnet.model.constants import PRECISIONS
+from ltnet.precision import PRECISION_CHOICES, autocast_precision
 
 from .config import TrainConfig
 from .losses import OUTPUT_NAMES, SMOOTH_L1_BETA, LTNetLoss
@@ -91,8 +91,9 @@ class SupervisedObjective(Objective):
     Args:
         max_disp: the network's disparity range; ground truth at or above it is not supervised.
         rounding: forward-warp rounding of the derived right-view ground truth.
-        precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast (the loss is
-            computed in float32 either way).
+        precision: "fp32", "bf16" for the forward pass under bfloat16 autocast (the loss is
+            computed in float32 either way), or "auto": bf16 where the device runs it natively
+            (:func:`ltnet.precision.autocast_precision`).
         beta: the smooth-L1 loss's quadratic-to-linear point, pixels (the paper's 1.0).
 
     Components: the six weighted terms (:data:`~ltnet.train.losses.OUTPUT_NAMES`) and ``epe``
@@ -106,8 +107,8 @@ class SupervisedObjective(Objective):
     def __init__(
         self, max_disp: int, rounding: str = "nearest", precision: str = "fp32", beta: float = SMOOTH_L1_BETA
     ) -> None:
-        if precision not in PRECISIONS:
-            raise ValueError(f"SupervisedObjective: precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision not in PRECISION_CHOICES:
+            raise ValueError(f"SupervisedObjective: precision must be one of {PRECISION_CHOICES}, got {precision!r}")
         self.loss = LTNetLoss(max_disp, rounding=rounding, beta=beta)
         self.precision = precision
 
@@ -122,7 +123,9 @@ class SupervisedObjective(Objective):
         left = batch["left"].to(device, non_blocking=True)
         right = batch["right"].to(device, non_blocking=True)
         targets = {k: batch[k].to(device, non_blocking=True) for k in SUPERVISION_KEYS if k in batch}
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+        with torch.autocast(
+            device.type, dtype=torch.bfloat16, enabled=autocast_precision(self.precision, device) == "bf16"
+        ):
             outputs = model(left, right)
         return self.loss([o.float() for o in outputs], targets)
 
@@ -142,7 +145,8 @@ class SelfSupervisedObjective(Objective):
     Args:
         max_disp: the network's disparity range (the padded width is at least this).
         loss: the loss. Default: :func:`ltnet.train.adapt.default_loss` without anchors.
-        precision: "fp32", or "bf16" for the forward pass under bfloat16 autocast.
+        precision: "fp32", "bf16" for the forward pass under bfloat16 autocast, or "auto" (bf16
+            where the device runs it natively).
         start: the parameters to pull towards (``weight_change_penalty * sum((w - w0)^2)``),
             e.g. ``[p.detach().clone() for p in model.parameters()]``; None: no pull.
         weight_change_penalty: lambda of that pull, >= 0.
@@ -165,8 +169,10 @@ class SelfSupervisedObjective(Objective):
     ) -> None:
         from .photometric import SelfSupervisedLoss
 
-        if precision not in PRECISIONS:
-            raise ValueError(f"SelfSupervisedObjective: precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision not in PRECISION_CHOICES:
+            raise ValueError(
+                f"SelfSupervisedObjective: precision must be one of {PRECISION_CHOICES}, got {precision!r}"
+            )
         if not weight_change_penalty >= 0:
             raise ValueError(
                 f"SelfSupervisedObjective: weight_change_penalty must be >= 0, got {weight_change_penalty}"
@@ -190,7 +196,8 @@ class SelfSupervisedObjective(Objective):
         network = getattr(model, "module", model)
         height, width = left.shape[-2:]
         net_left, net_right = prepare_pair(left, right, self.max_disp)
-        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+        bf16 = autocast_precision(self.precision, left.device) == "bf16"
+        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=bf16):
             views = network.forward_views(net_left, net_right)
         disp = views["disp"].float()[..., :height, :width]
         disp_right = F.interpolate(
