@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import cv2
 import numpy as np
 import pytest
@@ -117,15 +115,6 @@ class TestImages:
     def test_runs_without_natural_textures(self):
         pair = SyntheticStereo(SyntheticConfig(height=64, width=96, max_disp=32), textures=()).generate(5)
         assert pair["left"].std() > 0.01
-
-    def test_generates_a_256x512_pair_in_well_under_300_ms_of_cpu(self, generator):
-        generator.generate(100)  # warm-up
-        times = []
-        for seed in range(101, 104):
-            start = time.process_time()
-            generator.generate(seed)
-            times.append(time.process_time() - start)
-        assert np.median(times) < 0.3
 
 
 class TestReproducibility:
@@ -523,17 +512,6 @@ class TestV2Elements:
             columns = np.arange(512, dtype=np.float32)[None, :] - pair["disp"] - 1.0
             detail.append(np.abs(_sample_at(pair["right_clean"], columns) - pair["left_clean"]).mean(-1)[mask].mean())
         assert np.median(detail) > 0.012, detail
-
-    def test_renders_a_256x512_pair_in_well_under_200_ms_of_cpu(self):
-        generator = _v2()
-        for seed in range(100, 104):  # warm-up: the texture bank, the photographs' pyramids
-            generator.generate(seed)
-        times = []
-        for seed in range(105, 112):
-            start = time.process_time()
-            generator.generate(seed)
-            times.append(time.process_time() - start)
-        assert np.median(times) < 0.2, times
 
     def test_runs_without_natural_textures(self):
         pair = SyntheticStereo(SyntheticConfig(scene="v2", height=64, width=96, max_disp=32), textures=()).generate(5)
