@@ -18,6 +18,7 @@ import argparse
 import time
 
 from ltnet.inference import StereoMatcher
+from ltnet.precision import bf16_inference_supported
 
 from ._timing import machine_info, print_table, write_json
 from .validation import PAIR_NAMES, load_pairs, score, sgbm_reference
@@ -54,6 +55,7 @@ def main(argv: list[str] | None = None) -> None:
         )
         for s in args.scales
         for p in ("fp32", "bf16")
+        if p == "fp32" or bf16_inference_supported()  # oneDNN refuses bf16 on AVX2-only CPUs
     }
     for pair in load_pairs(args.pairs):
         for precision, matcher in matchers.items():

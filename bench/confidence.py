@@ -1,6 +1,6 @@
 """How well ``StereoMatcher.compute(..., return_confidence=True)`` ranks its own errors.
 
-    python -m bench.confidence                          # the shipped weights, bf16
+    python -m bench.confidence                          # the shipped weights, "auto" (bf16 on AMX)
     python -m bench.confidence --weights W --precision fp32 --json out.json
 
 On the validation pairs with ground truth (Motorcycle, Teddy, the SceneFlow frame:
@@ -50,7 +50,7 @@ def sparsification(error: np.ndarray, order: np.ndarray) -> list[float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
-    parser.add_argument("--precision", default="bf16", choices=("fp32", "bf16"))
+    parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=None)
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
                     "oracle_auc": float(np.mean(oracle)),
                 }
             )
-    print(f"{args.precision}, max_disp {args.max_disp}, weights {args.weights or 'shipped'}")
+    print(f"{matcher.precision}, max_disp {args.max_disp}, weights {args.weights or 'shipped'}")
     print_table(
         rows,
         [
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
         {
             "machine": machine_info(),
             "weights": args.weights,
-            "precision": args.precision,
+            "precision": matcher.precision,
             "kept_fractions": KEPT_FRACTIONS,
             "rows": rows,
             "curves": curves,

@@ -29,6 +29,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from ltnet.model import LTNet
+from ltnet.precision import bf16_inference_supported
 
 from ._timing import machine_info, measure, print_table, write_json
 
@@ -55,13 +56,15 @@ def configurations(max_disp: int, compiled: bool = True) -> dict:
         "native ops, bf16": (native, "bf16", False),
     }
     optimize = _optimizer()
+    # oneDNN refuses the optimised bf16 convolutions on AVX2-only CPUs: fp32 alone there.
+    precisions = ("fp32", "bf16") if bf16_inference_supported() else ("fp32",)
     if optimize is not None:
-        for precision in ("fp32", "bf16"):
+        for precision in precisions:
             unfused = optimize(native, precision=precision, fuse=False)
             configs[f"optimised unfused, {precision}"] = (unfused, precision, False)
             configs[f"optimised, {precision}"] = (optimize(native, precision=precision), precision, False)
         if compiled:
-            for precision in ("fp32", "bf16"):
+            for precision in precisions:
                 configs[f"compiled, {precision}"] = (configs[f"optimised, {precision}"][0], precision, True)
     return configs
 
