@@ -12,6 +12,13 @@ Random weights: latency does not depend on them. "optimised" is what StereoMatch
 (``optimize_for_inference``: BatchNorm folded, channels-last, activations and residual adds fused
 into the convolutions); "optimised unfused" the same without the fusion (``fuse=False``).
 
+The real-time rows (``--realtime``: only those) time what a user runs, ``StereoMatcher`` on numpy
+images (the packaged weights, ``precision="auto"``), for the default and the fast model, against
+OpenCV's StereoSGBM (3-way, the validation set's settings: ``ltnet.train.distill.sgbm_disparity``
+without the left-right check) in the same process with the same threads, on the Motorcycle pair
+resized to each size; "x SGBM" is row time / SGBM time. The fast model's GFLOP and its time per
+part (forward hooks on the optimised network's parts; "operators and glue" is the rest) follow.
+
 The "compiled" rows are the optimised network through ``torch.compile`` (inductor, freezing,
 ``dynamic=False``), compiled afresh for each size and thread count; "first call s" is that compile
 plus one run, warm or cold depending on what inductor's on-disk cache already holds
@@ -23,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import statistics
 import time
 
 import torch
@@ -82,6 +90,111 @@ def count_flops(model, left, right) -> int:
     return counter.get_total_flops()
 
 
+FAST_PARTS = ("feature", "decode", "match", "target", "hourglass", "guide", "upsample_weights")
+
+
+def _demo_pair(height: int, width: int):
+    import cv2
+
+    from ltnet.io.demo import load_demo_pair
+
+    left, right, _ = load_demo_pair()
+    return tuple(cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA) for image in (left, right))
+
+
+def fast_part_times(network, left, right, min_time: float) -> dict:
+    """Median ms of each top-level part of a (optimised) FastLTNet forward, and the total."""
+    spent: dict = {}
+    handles = []
+    for name in FAST_PARTS:
+        module = getattr(network, name)
+
+        def pre(_module, _inputs, name=name):
+            spent.setdefault("_start", {})[name] = time.perf_counter()
+
+        def post(_module, _inputs, _output, name=name):
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - spent["_start"][name]
+
+        # The backbone is called through its levels() method: time its children instead.
+        targets = list(module.children()) if name == "feature" else [module]
+        for target in targets:
+            handles.append(target.register_forward_pre_hook(pre))
+            handles.append(target.register_forward_hook(post))
+    try:
+        with torch.inference_mode():
+            for _ in range(2):
+                network(left, right)
+            totals = {name: [] for name in (*FAST_PARTS, "total")}
+            start = time.perf_counter()
+            while len(totals["total"]) < 5 or time.perf_counter() - start < min_time:
+                spent.clear()
+                t0 = time.perf_counter()
+                network(left, right)
+                totals["total"].append((time.perf_counter() - t0) * 1e3)
+                for name in FAST_PARTS:
+                    totals[name].append(spent.get(name, 0.0) * 1e3)
+    finally:
+        for handle in handles:
+            handle.remove()
+    parts = {name: statistics.median(values) for name, values in totals.items()}
+    parts["operators and glue"] = parts["total"] - sum(parts[name] for name in FAST_PARTS)
+    return parts
+
+
+def realtime_rows(sizes: list[str], threads_list: list[int], min_time: float) -> tuple[list, list]:
+    """(rows: SGBM, the fast and the default StereoMatcher per size and thread count; the fast
+    model's FLOPs and per-part times)."""
+    import warnings
+
+    import cv2
+
+    from ltnet.inference import StereoMatcher
+    from ltnet.train.distill import sgbm_disparity
+
+    rows, parts = [], []
+    previous = cv2.getNumThreads()
+    try:
+        for size in sizes:
+            H, W, max_disp = SIZES[size]
+            left, right = _demo_pair(H, W)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # no shipped fast weights yet: random, timing is the same
+                matchers = {
+                    "fast model (StereoMatcher)": StereoMatcher(model="fast", max_disp=max_disp),
+                    "default model (StereoMatcher)": StereoMatcher(max_disp=max_disp),
+                }
+            for threads in threads_list:
+                torch.set_num_threads(threads)
+                cv2.setNumThreads(threads)
+                sgbm = measure(
+                    lambda l=left, r=right, d=max_disp: sgbm_disparity(l, r, d, lr_check=None),
+                    min_time=min_time,
+                    min_reps=5,
+                )
+                sgbm_ms = sgbm["median_ms"]
+                rows.append({"size": size, "threads": threads, "config": "StereoSGBM 3-way", "x_sgbm": 1.0, **sgbm})
+                for name, matcher in matchers.items():
+                    timing = measure(lambda m=matcher, l=left, r=right: m.compute(l, r), min_time=min_time, min_reps=3)
+                    row = {"size": size, "threads": threads, "config": f"{name}, {matcher.precision}", **timing}
+                    row["x_sgbm"] = timing["median_ms"] / sgbm_ms
+                    rows.append(row)
+                    print(
+                        f"  {size:13s} {threads}t {row['config']:40s} {row['median_ms']:8.1f} ms  "
+                        f"{row['x_sgbm']:.2f}x SGBM",
+                        flush=True,
+                    )
+                fast = matchers["fast model (StereoMatcher)"]
+                padded = fast.padded_size(H, W)
+                x = torch.randn(2, 1, 3, *padded, generator=torch.Generator().manual_seed(0))
+                with contextlib.nullcontext() if fast.precision == "fp32" else _context("bf16"):
+                    times = fast_part_times(fast.network, x[0], x[1], min_time)
+                flops = count_flops(fast.model, x[0], x[1])
+                parts.append({"size": size, "threads": threads, "gflop": flops / 1e9, "parts_ms": times})
+    finally:
+        cv2.setNumThreads(previous)
+    return rows, parts
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
@@ -89,13 +202,32 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--min-time", type=float, default=2.0, help="seconds of timing per row (default 2)")
     parser.add_argument("--json", default=None)
     parser.add_argument("--no-compile", action="store_true", help="leave out the torch.compile rows")
+    parser.add_argument("--realtime", action="store_true", help="only the real-time rows (SGBM, fast, default)")
     args = parser.parse_args(argv)
     info = machine_info()
     print(f"LTNet end-to-end benchmark on {info['cpu']}, torch {info['torch']}, commit {info['commit']}")
     rows = []
     previous = torch.get_num_threads()
     try:
-        for size in args.sizes:
+        realtime, parts = realtime_rows(args.sizes, args.threads, args.min_time)
+        print()
+        print_table(
+            realtime,
+            [
+                ("size", "size", ""),
+                ("threads", "threads", ""),
+                ("config", "configuration", ""),
+                ("median_ms", "median ms", ".1f"),
+                ("min_ms", "min ms", ".1f"),
+                ("max_ms", "max ms", ".1f"),
+                ("x_sgbm", "x SGBM", ".2f"),
+            ],
+        )
+        for entry in parts:
+            cells = ", ".join(f"{name} {ms:.1f}" for name, ms in entry["parts_ms"].items())
+            print(f"fast model {entry['size']} {entry['threads']}t: {entry['gflop']:.2f} GFLOP; ms per part: {cells}")
+        print()
+        for size in [] if args.realtime else args.sizes:
             H, W, max_disp = SIZES[size]
             g = torch.Generator().manual_seed(1)
             left, right = torch.randn(1, 3, H, W, generator=g), torch.randn(1, 3, H, W, generator=g)
@@ -157,7 +289,10 @@ def main(argv: list[str] | None = None) -> None:
             ("first_call_s", "first call s", ".0f"),
         ],
     )
-    write_json(args.json, {"machine": info, "conv_flops": {s: None for s in args.sizes}, "rows": rows})
+    write_json(
+        args.json,
+        {"machine": info, "realtime_rows": realtime, "fast_parts": parts, "rows": rows},
+    )
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from typing import Any
 
 from .exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
-from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE
+from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, MODELS, SIZE_MULTIPLE
 from .precision import PRECISION_CHOICES
 
 __all__ = [
@@ -125,6 +125,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     model.add_argument(
         "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
     )
+    _add_model_option(model)
     model.add_argument(
         "--max-disp",
         type=int,
@@ -335,7 +336,18 @@ def _make_matcher(args: argparse.Namespace):
             adapt_steps=args.adapt_steps,
             adapt_carry=args.adapt_carry,
             scale=args.scale,
+            model=args.model,
         ),
+    )
+
+
+def _add_model_option(group) -> None:
+    group.add_argument(
+        "--model",
+        choices=MODELS,
+        default=None,
+        help="which network: default (LTNet, the accurate one) or fast (the real-time one, docs/realtime.md); "
+        "with --weights, the checkpoint's own unless given (default: default)",
     )
 
 
@@ -578,6 +590,7 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         help=f"disparity search range in pixels, any N >= 1 (the network runs at the next multiple of "
         f"{DISP_MULTIPLE}; disparities are clipped to N) (default: %(default)s)",
     )
+    _add_model_option(parser)
     parser.add_argument("--opset", type=int, default=None, metavar="N", help="ONNX opset, >= 18 (default: 18)")
     parser.set_defaults(handler=run_export)
     return parser
@@ -589,7 +602,7 @@ def run_export(args: argparse.Namespace) -> int:
     from .model.loading import load_model
 
     opset = DEFAULT_OPSET if args.opset is None else args.opset
-    model = _report_weight_warnings(args, lambda: load_model(args.weights, max_disp=args.max_disp))
+    model = _report_weight_warnings(args, lambda: load_model(args.weights, max_disp=args.max_disp, model=args.model))
     path = export_onnx(model, args.onnx, args.height, args.width, opset=opset)
     megabytes = path.stat().st_size / 2**20
     print(

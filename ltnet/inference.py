@@ -30,6 +30,7 @@ from .model.constants import (
     DISP_MULTIPLE,
     IMAGENET_MEAN,
     IMAGENET_STD,
+    MODELS,
     PRECISIONS,
     check_max_disp,
     padded_size,
@@ -186,6 +187,13 @@ class StereoMatcher:
             EPE and bad-3 (``docs/default_weights.md``); on pairs with large disparities it
             costs accuracy. The network searches ``max_disp * scale`` pixels of the resized
             pair, and time grows with ``scale ** 2``. Any value in [0.25, 4]. Default: 1.0.
+        model: which network: "default" (LTNet as published: the accurate choice) or "fast"
+            (:class:`~ltnet.model.fast.FastLTNet`, the real-time one: ``docs/realtime.md`` has
+            its time and accuracy). With ``weights=None`` it picks the packaged weights; with a
+            checkpoint, None takes whichever network the checkpoint holds and a name must match
+            it. The fast network searches at most the range it was trained with (192 px for the
+            packaged weights): a larger ``max_disp * scale`` is refused. Default: None (the
+            default model when no weights are given).
 
     Attributes:
         model: the underlying :class:`ltnet.model.LTNet` (eval mode) with the weights as loaded.
@@ -223,7 +231,10 @@ class StereoMatcher:
         adapt_steps: int = 0,
         adapt_carry: bool = False,
         scale: float = 1.0,
+        model: str | None = None,
     ) -> None:
+        if model is not None and model not in MODELS:
+            raise ValueError(f"StereoMatcher: model must be one of {MODELS}, got {model!r}")
         if isinstance(max_disp, bool) or not isinstance(max_disp, (int, np.integer)):
             raise TypeError(f"StereoMatcher: max_disp must be an int, got {type(max_disp).__name__}")
         if max_disp < 1:
@@ -231,11 +242,19 @@ class StereoMatcher:
         self._set_options(precision, threads, optimize)
         self._set_adaptation(adapt_steps, adapt_carry)
         self.scale = _check_scale(scale)
-        self.trained = weights is not None or default_weights_available()
+        self.trained = weights is not None or default_weights_available(model or "default")
         self.max_disp = int(max_disp)
         self.network_max_disp = round_up(math.ceil(self.max_disp * self.scale), DISP_MULTIPLE)
-        self.model = load_model(weights, max_disp=self.network_max_disp)
+        self.model = load_model(weights, max_disp=self.network_max_disp, model=model)
+        # The fast model runs at the range it was trained with (its cost head has one output a
+        # bin); the disparities are clipped to max_disp as for a wider LTNet range.
+        self.network_max_disp = max(self.network_max_disp, int(self.model.max_disp))
         self._init_runtime()
+
+    @property
+    def model_name(self) -> str:
+        """Which network runs: "default" (LTNet) or "fast" (FastLTNet)."""
+        return getattr(self.model, "model_name", "default")
 
     @classmethod
     def from_model(

@@ -45,7 +45,7 @@ def expected_disparity(height: int = H, width: int = W) -> np.ndarray:
 def ramp(monkeypatch):
     """Replace the network by the stand-in wherever the CLI builds a matcher."""
 
-    def fake_load_model(weights=None, *, max_disp=192):
+    def fake_load_model(weights=None, *, max_disp=192, model=None):
         return Ramp(max_disp)
 
     monkeypatch.setattr(ltnet.inference, "load_model", fake_load_model)

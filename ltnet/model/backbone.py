@@ -132,12 +132,15 @@ class MobileNetV2Backbone(nn.Module):
 
     conv_bn_pairs: ClassVar[tuple[tuple[str, str], ...]] = (("conv_stem", "bn1"),)
 
-    def __init__(self) -> None:
+    def __init__(self, blocks: int = len(BLOCK_STAGES)) -> None:
         super().__init__()
+        if not 1 <= blocks <= len(BLOCK_STAGES):
+            raise ValueError(f"MobileNetV2Backbone: blocks must be in [1, {len(BLOCK_STAGES)}], got {blocks}")
+        self.blocks = blocks
         self.conv_stem = nn.Conv2d(3, STEM_CHANNELS, 3, 2, 1, bias=False)
         self.bn1 = nn.BatchNorm2d(STEM_CHANNELS)
         channels = STEM_CHANNELS
-        for index, stage_ids in enumerate(BLOCK_STAGES):
+        for index, stage_ids in enumerate(BLOCK_STAGES[:blocks]):
             stages = []
             for s in stage_ids:
                 expansion, out_channels, repeats, stride = STAGES[s]
@@ -145,16 +148,20 @@ class MobileNetV2Backbone(nn.Module):
                 channels = out_channels
             setattr(self, f"block{index}", nn.Sequential(*stages))
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Image (B, 3, H, W) -> [(B, 24, H/4, W/4), (B, 32, H/8, W/8), (B, 96, H/16, W/16),
-        (B, 160, H/32, W/32)]."""
+    def levels(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Image (B, 3, H, W) -> the outputs of block0 .. block{blocks - 1}: (B, 16, H/2, W/2),
+        (B, 24, H/4, W/4), (B, 32, H/8, W/8), (B, 96, H/16, W/16), (B, 160, H/32, W/32)."""
         x = F.relu6(self.bn1(self.conv_stem(x)))
-        x2 = self.block0(x)
-        x4 = self.block1(x2)
-        x8 = self.block2(x4)
-        x16 = self.block3(x8)
-        x32 = self.block4(x16)
-        return [x4, x8, x16, x32]
+        out = []
+        for index in range(self.blocks):
+            x = getattr(self, f"block{index}")(x)
+            out.append(x)
+        return out
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Image (B, 3, H, W) -> :meth:`levels` without the 1/2 one: [(B, 24, H/4, W/4),
+        (B, 32, H/8, W/8), (B, 96, H/16, W/16), (B, 160, H/32, W/32)] for the whole backbone."""
+        return self.levels(x)[1:]
 
 
 class LTNetFeature(MobileNetV2Backbone):

@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 
 
 __all__ = [
+    "MODELS",
     "SIZE_MULTIPLE",
     "DISP_MULTIPLE",
     "DEFAULT_MAX_DISP",
@@ -41,6 +42,9 @@ COST_SCALE = 4
 # The LRR's forward warp rounds its target column to the nearest one (ours) or down ("floor":
 # the published code, whose checkpoints were trained with it).
 WARP_ROUNDINGS = ("nearest", "floor")
+# The networks: "default" is LTNet as published (ltnet.model.LTNet, the accurate choice), "fast"
+# the real-time FastLTNet (ltnet.model.fast). A checkpoint's metadata "model" names it (none: default).
+MODELS = ("default", "fast")
 # Top-k soft-argmin keeps the 2 best bins (paper, section "Disparity Regression").
 TOP_K = 2
 # Numeric precisions of inference and training: float32, or bfloat16 autocast (the disparity

@@ -16,11 +16,12 @@ from typing import Any
 import torch
 
 from . import checkpoint as ckpt
-from .constants import DEFAULT_MAX_DISP, WARP_ROUNDINGS, check_max_disp
+from .constants import DEFAULT_MAX_DISP, MODELS, WARP_ROUNDINGS, check_max_disp
 from .ltnet import LTNet
 
 __all__ = [
     "WeightsLike",
+    "checkpoint_model",
     "NoDefaultWeightsWarning",
     "PreliminaryWeightsWarning",
     "default_weights_available",
@@ -30,9 +31,10 @@ __all__ = [
 
 WeightsLike = str | os.PathLike | Mapping[str, Any] | None
 
-# Packaged default weights (an LTNet.save checkpoint), looked up inside the installed package.
+# Packaged weights of each model (checkpoints with metadata), looked up inside the installed package.
 DEFAULT_WEIGHTS_PACKAGE = "ltnet"
 DEFAULT_WEIGHTS_RESOURCE = ("weights", "ltnet_default.pt")
+WEIGHTS_RESOURCES = {"default": DEFAULT_WEIGHTS_RESOURCE, "fast": ("weights", "ltnet_fast.pt")}
 # Seed of the random initialisation used when no default weights are shipped: repeatable runs.
 RANDOM_INIT_SEED = 0
 NO_DEFAULT_WEIGHTS_MESSAGE = (
@@ -51,16 +53,24 @@ class PreliminaryWeightsWarning(UserWarning):
     (their metadata says how far); pass weights of your own for real work."""
 
 
-def _default_weights():
+def _default_weights(model: str = "default"):
     resource = importlib.resources.files(DEFAULT_WEIGHTS_PACKAGE)
-    for part in DEFAULT_WEIGHTS_RESOURCE:  # one part per joinpath: Python 3.10 takes only one
+    for part in WEIGHTS_RESOURCES[model]:  # one part per joinpath: Python 3.10 takes only one
         resource = resource.joinpath(part)
     return resource
 
 
-def default_weights_available() -> bool:
-    """Whether the package ships trained default weights (``ltnet/weights/ltnet_default.pt``)."""
-    return _default_weights().is_file()
+def default_weights_available(model: str = "default") -> bool:
+    """Whether the package ships trained weights for ``model`` ("default":
+    ``ltnet/weights/ltnet_default.pt``, "fast": ``ltnet/weights/ltnet_fast.pt``)."""
+    if model not in MODELS:
+        raise ValueError(f"default_weights_available: model must be one of {MODELS}, got {model!r}")
+    return _default_weights(model).is_file()
+
+
+def checkpoint_model(metadata: Mapping[str, Any]) -> str:
+    """Which network a checkpoint's metadata describes: "fast" or "default" (no entry)."""
+    return str(metadata.get("model", "default"))
 
 
 def _read(weights: str | os.PathLike | Mapping[str, Any], what: str) -> tuple[dict, dict, str]:
@@ -93,8 +103,9 @@ def load_model(
     reference_ops: bool = False,
     kind: str = "auto",
     what: str = "load_model",
-) -> LTNet:
-    """Build an LTNet in eval mode from any checkpoint kind, recognised by its content.
+    model: str | None = None,
+) -> torch.nn.Module:
+    """Build a network in eval mode from any checkpoint kind, recognised by its content.
 
     Args:
         weights: one of
@@ -103,19 +114,24 @@ def load_model(
               ``metadata``);
             - a published LTNet checkpoint: a bare state_dict or one under ``"model"`` /
               ``"state_dict"``, keys optionally prefixed ``module.``;
-            - None: the packaged default weights, or, when none are shipped, a seeded random
+            - a fast-model checkpoint (``FastLTNet.save``, metadata ``"model": "fast"``);
+            - None: the packaged weights of ``model``, or, when none are shipped, a seeded random
               initialisation with a :class:`NoDefaultWeightsWarning`.
-        max_disp: disparity search range in pixels, a positive multiple of 32. The weights do
-            not depend on it (the 3-D convolutions slide over disparity), so it may differ from
-            the value a checkpoint was trained with. Default: 192.
+        max_disp: disparity search range in pixels, a positive multiple of 32. LTNet's weights
+            do not depend on it (the 3-D convolutions slide over disparity), so it may differ
+            from the value a checkpoint was trained with. The fast model runs at the range it
+            was trained with; a wider ``max_disp`` is refused. Default: 192.
         warp_rounding: the LRR warp rounding, "nearest" or "floor". Default (None): what the
             checkpoint was trained with (its metadata; "floor" for published checkpoints).
         reference_ops: run the plain-torch operators instead of the native kernels.
         kind: "auto" (by content), "ltnet" (ours only) or "published" (published only).
         what: the caller's name, for the messages.
+        model: "default" (LTNet) or "fast" (:class:`~ltnet.model.fast.FastLTNet`): which packaged
+            weights ``weights=None`` loads; with a checkpoint, the network it must hold (None:
+            whichever it holds).
 
     Returns:
-        the LTNet, in eval mode, on the CPU.
+        the LTNet (or FastLTNet), in eval mode, on the CPU.
 
     Raises:
         FileNotFoundError: ``weights`` is a path that does not exist.
@@ -128,10 +144,18 @@ def load_model(
         raise ValueError(f"{what}: warp_rounding must be one of {WARP_ROUNDINGS}, got {warp_rounding!r}")
     if kind not in ("auto", "ltnet", "published"):
         raise ValueError(f"{what}: kind must be 'auto', 'ltnet' or 'published', got {kind!r}")
+    if model is not None and model not in MODELS:
+        raise ValueError(f"{what}: model must be one of {MODELS}, got {model!r}")
     if weights is None:
-        return _load_default(max_disp, warp_rounding, reference_ops, what)
+        return _load_default(max_disp, warp_rounding, reference_ops, what, model or "default")
 
     state_dict, metadata, where = _read(weights, what)
+    if model is not None and checkpoint_model(metadata) != model:
+        raise ValueError(
+            f"{what}: model {model!r} was asked for, but {where} holds the {checkpoint_model(metadata)!r} model"
+        )
+    if checkpoint_model(metadata) == "fast":
+        return _build_fast(state_dict, metadata, max_disp, reference_ops, kind, what, where)
     ours = "max_disp" in metadata  # LTNet.save writes it; published files have no metadata
     if kind == "ltnet" and not ours:
         raise ValueError(
@@ -148,19 +172,52 @@ def load_model(
     return model.eval()
 
 
-def _load_default(max_disp: int, warp_rounding: str | None, reference_ops: bool, what: str) -> LTNet:
-    resource = _default_weights()
+def _check_fast_range(trained: int, max_disp: int, what: str) -> None:
+    if max_disp > trained:
+        raise ValueError(
+            f"{what}: the fast model searches at most {trained} px (the range it was trained with), "
+            f"max_disp {max_disp} was asked for; use the default model for wider ranges"
+        )
+
+
+def _build_fast(
+    state_dict: dict, metadata: Mapping[str, Any], max_disp: int, reference_ops: bool, kind: str, what: str, where: str
+) -> torch.nn.Module:
+    """A FastLTNet from its checkpoint. Its cost head has one output per disparity bin, so it runs
+    at the range it was trained with; a smaller ``max_disp`` is served by clipping (the caller's
+    job: :class:`~ltnet.inference.StereoMatcher` does it), a larger one is refused."""
+    from .fast import FastLTNet
+
+    if kind == "published":
+        raise ValueError(f"{what}: {where} is a fast-model checkpoint, not a published LTNet one")
+    trained = int(metadata["max_disp"])
+    _check_fast_range(trained, max_disp, what)
+    model = FastLTNet(max_disp=trained, reference_ops=reference_ops)
+    ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
+    model.load_state_dict(state_dict)
+    return model.eval()
+
+
+def _load_default(
+    max_disp: int, warp_rounding: str | None, reference_ops: bool, what: str, model: str = "default"
+) -> torch.nn.Module:
+    resource = _default_weights(model)
     if not resource.is_file():
         warnings.warn(NO_DEFAULT_WEIGHTS_MESSAGE, NoDefaultWeightsWarning, stacklevel=4)
         # fork_rng: seed the init without touching the caller's random stream.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(RANDOM_INIT_SEED)
-            model = LTNet(max_disp=max_disp, warp_rounding=warp_rounding or "nearest", reference_ops=reference_ops)
-        return model.eval()
+            if model == "fast":
+                from .fast import FastLTNet
+
+                _check_fast_range(DEFAULT_MAX_DISP, max_disp, what)
+                return FastLTNet(max_disp=DEFAULT_MAX_DISP, reference_ops=reference_ops).eval()
+            network = LTNet(max_disp=max_disp, warp_rounding=warp_rounding or "nearest", reference_ops=reference_ops)
+        return network.eval()
     with importlib.resources.as_file(resource) as path:
         checkpoint = ckpt.load_file(path, what)
-    model = load_model(
-        checkpoint, max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops, what=what
+    network = load_model(
+        checkpoint, max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops, what=what, model=model
     )
     metadata = checkpoint.get("metadata", {})
     if metadata.get("preliminary"):
@@ -169,7 +226,7 @@ def _load_default(max_disp: int, warp_rounding: str | None, reference_ops: bool,
             PreliminaryWeightsWarning,
             stacklevel=4,
         )
-    return model
+    return network
 
 
 def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mapping[str, Any], what: str) -> None:
@@ -182,9 +239,25 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
         weights: a path or a loaded checkpoint object (see :func:`load_model`).
         what: the caller (e.g. ``"--init-weights"``), for the messages.
     """
-    state_dict, _, where = _read(weights, what)
+    state_dict, metadata, where = _read(weights, what)
+    if getattr(model, "model_name", "default") == "fast" and metadata.get("model") != "fast":
+        _load_backbone_into_fast(model, state_dict, f"{what} {where}")
+        return
     try:
         ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} {where}")
     except KeyError as error:
         raise ValueError(str(error).strip("'\"")) from None
     model.load_state_dict(state_dict)
+
+
+def _load_backbone_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torch.Tensor], what: str) -> None:
+    """Start a FastLTNet from an LTNet checkpoint: the MobileNetV2 blocks both networks share
+    (``feature.conv_stem``, ``feature.bn1``, ``feature.block0`` .. ``block2``) are copied, the rest
+    of the fast network keeps its initialisation."""
+    own = model.state_dict()
+    shared = {k: v for k, v in state_dict.items() if k.startswith("feature.") and k in own}
+    wanted = [k for k in own if k.startswith("feature.")]
+    missing = [k for k in wanted if k not in shared or tuple(shared[k].shape) != tuple(own[k].shape)]
+    if missing:
+        raise ValueError(f"{what}: not an LTNet checkpoint the fast network can start from; missing {missing[:5]}")
+    model.load_state_dict(shared, strict=False)

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ltnet.exit_codes import EXIT_INTERRUPTED, EXIT_OK
-from ltnet.model.constants import DISP_MULTIPLE, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.model.constants import DISP_MULTIPLE, MODELS, SIZE_MULTIPLE, WARP_ROUNDINGS
 from ltnet.precision import PRECISION_CHOICES
 
 from .config import (
@@ -225,6 +225,11 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
 
     model = parser.add_argument_group("model")
     model.add_argument("--max-disp", type=int, metavar="D", help=f"disparity range, a multiple of {DISP_MULTIPLE}")
+    model.add_argument(
+        "--model",
+        choices=MODELS,
+        help="the network: default (LTNet as published) or fast (the real-time FastLTNet, docs/realtime.md)",
+    )
     model.add_argument(
         "--init-imagenet",
         nargs="?",

@@ -35,7 +35,7 @@ from typing import Any
 
 import tomllib
 
-from ltnet.model.constants import DISP_MULTIPLE, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.model.constants import DISP_MULTIPLE, MODELS, SIZE_MULTIPLE, WARP_ROUNDINGS
 from ltnet.precision import PRECISION_CHOICES
 
 __all__ = [
@@ -96,6 +96,8 @@ class TrainConfig:
         jitter: asymmetric colour jitter.
         synthetic_length: number of distinct synthetic scenes (default: one per training sample).
         max_disp: disparity range in pixels, a multiple of 32.
+        model: the network: "default" (LTNet as published) or "fast" (the
+            real-time :class:`~ltnet.model.fast.FastLTNet`, whose weights are tied to max_disp).
         warp_rounding: the LRR forward warp's rounding, "nearest" or "floor".
         reference_ops: use the plain-torch operators instead of the native kernels.
         init_imagenet: torchvision's ImageNet MobileNetV2 file to initialise the backbone.
@@ -157,6 +159,7 @@ class TrainConfig:
     jitter: bool = True
     synthetic_length: int | None = None
     max_disp: int = 192
+    model: str = "default"
     warp_rounding: str = "nearest"
     reference_ops: bool = False
     init_imagenet: str | None = None
@@ -237,6 +240,8 @@ class TrainConfig:
             raise ValueError(f"--schedule must be one of {sorted(SCHEDULES)}, got {self.schedule!r}")
         if self.warp_rounding not in WARP_ROUNDINGS:
             raise ValueError(f"--warp-rounding must be one of {WARP_ROUNDINGS}, got {self.warp_rounding!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"--model must be one of {MODELS}, got {self.model!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISION_CHOICES:

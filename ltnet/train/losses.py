@@ -46,6 +46,7 @@ OUTPUT_NAMES = ("final", "lrr", "left_8", "left_16", "right_8", "right_16")
 LOSS_WEIGHTS = (1.0, 0.3, 0.2, 0.1, 0.2, 0.1)
 # Which ground truth each output is compared with: the left view at full / 1/4 resolution, or the right view.
 _TARGETS = ("left_full", "left_low", "left_low", "left_low", "right_low", "right_low")
+TARGET_KINDS = ("left_full", "left_low", "right_low")
 # The paper's smooth-L1: quadratic below 1 px.
 SMOOTH_L1_BETA = 1.0
 
@@ -175,12 +176,23 @@ class LTNetLoss(nn.Module):
         weights: Sequence[float] = LOSS_WEIGHTS,
         rounding: str = "nearest",
         beta: float = SMOOTH_L1_BETA,
+        names: Sequence[str] = OUTPUT_NAMES,
+        targets: Sequence[str] = _TARGETS,
     ) -> None:
         super().__init__()
         if not beta > 0:
             raise ValueError(f"LTNetLoss: beta must be > 0 pixels, got {beta}")
-        if len(weights) != len(OUTPUT_NAMES):
-            raise ValueError(f"LTNetLoss: weights must have {len(OUTPUT_NAMES)} values, got {len(weights)}")
+        if len(names) != len(targets) or not names or targets[0] != "left_full":
+            raise ValueError(
+                f"LTNetLoss: names and targets must pair up, the first output full resolution, got {names} / {targets}"
+            )
+        unknown = set(targets) - set(TARGET_KINDS)
+        if unknown:
+            raise ValueError(f"LTNetLoss: targets must be among {TARGET_KINDS}, got {sorted(unknown)}")
+        if len(weights) != len(names):
+            raise ValueError(f"LTNetLoss: weights must have {len(names)} values, got {len(weights)}")
+        self.names = tuple(names)
+        self.target_kinds = tuple(targets)
         if not max_disp > 0:
             raise ValueError(f"LTNetLoss: max_disp must be > 0, got {max_disp}")
         self.max_disp = float(max_disp)
@@ -222,14 +234,14 @@ class LTNetLoss(nn.Module):
     def forward(
         self, outputs: Sequence[torch.Tensor], batch: Mapping[str, Any]
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        if len(outputs) != len(OUTPUT_NAMES):
+        if len(outputs) != len(self.names):
             raise ValueError(
-                f"LTNetLoss: expected the {len(OUTPUT_NAMES)} train-mode outputs {OUTPUT_NAMES}, got {len(outputs)} "
+                f"LTNetLoss: expected the {len(self.names)} train-mode outputs {self.names}, got {len(outputs)} "
                 "(is the model in train mode?)"
             )
-        preds = [_as_bhw(o, name) for o, name in zip(outputs, OUTPUT_NAMES)]
-        low_size = preds[1].shape[-2:]
-        for pred, name in zip(preds[2:], OUTPUT_NAMES[2:]):
+        preds = [_as_bhw(o, name) for o, name in zip(outputs, self.names)]
+        low_size = preds[1].shape[-2:] if len(preds) > 1 else preds[0].shape[-2:]
+        for pred, name in zip(preds[2:], self.names[2:]):
             if pred.shape[-2:] != low_size:
                 raise ValueError(f"LTNetLoss: {name} is {tuple(pred.shape)}, expected lrr's size {tuple(low_size)}")
         targets = self._targets(batch, low_size)
@@ -239,7 +251,7 @@ class LTNetLoss(nn.Module):
             )
         total = preds[0].new_zeros(())
         parts: dict[str, torch.Tensor] = {}
-        for pred, name, weight, target_key in zip(preds, OUTPUT_NAMES, self.weights, _TARGETS):
+        for pred, name, weight, target_key in zip(preds, self.names, self.weights, self.target_kinds):
             target, mask = targets[target_key]
             term = smooth_l1(pred, target.to(pred.dtype), mask, self.beta)
             total = total + weight * term

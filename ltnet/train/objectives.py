@@ -105,18 +105,38 @@ class SupervisedObjective(Objective):
     progress = ("epe",)
 
     def __init__(
-        self, max_disp: int, rounding: str = "nearest", precision: str = "fp32", beta: float = SMOOTH_L1_BETA
+        self,
+        max_disp: int,
+        rounding: str = "nearest",
+        precision: str = "fp32",
+        beta: float = SMOOTH_L1_BETA,
+        model: str = "default",
     ) -> None:
         if precision not in PRECISION_CHOICES:
             raise ValueError(f"SupervisedObjective: precision must be one of {PRECISION_CHOICES}, got {precision!r}")
-        self.loss = LTNetLoss(max_disp, rounding=rounding, beta=beta)
+        if model == "fast":
+            from ltnet.model.fast import FAST_LOSS_TARGETS, FAST_LOSS_WEIGHTS, FAST_OUTPUT_NAMES
+
+            spec = {"weights": FAST_LOSS_WEIGHTS, "names": FAST_OUTPUT_NAMES, "targets": FAST_LOSS_TARGETS}
+        elif model == "default":
+            spec = {}
+        else:
+            raise ValueError(f"SupervisedObjective: model must be 'default' or 'fast', got {model!r}")
+        self.loss = LTNetLoss(max_disp, rounding=rounding, beta=beta, **spec)
+        self.components = (*self.loss.names, "epe")
         self.precision = precision
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> SupervisedObjective:
         """The objective of a :class:`~ltnet.train.config.TrainConfig` (max_disp, warp rounding, precision,
-        loss beta)."""
-        return cls(config.max_disp, rounding=config.warp_rounding, precision=config.precision, beta=config.loss_beta)
+        loss beta, model)."""
+        return cls(
+            config.max_disp,
+            rounding=config.warp_rounding,
+            precision=config.precision,
+            beta=config.loss_beta,
+            model=config.model,
+        )
 
     def __call__(self, model: nn.Module, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         device = model_device(model)

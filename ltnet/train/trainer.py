@@ -64,7 +64,12 @@ def build_model(config: TrainConfig) -> nn.Module:
     from ltnet.model import LTNet, load_imagenet_weights, load_weights_into
 
     torch.manual_seed(config.seed)
-    model = LTNet(max_disp=config.max_disp, warp_rounding=config.warp_rounding, reference_ops=config.reference_ops)
+    if config.model == "fast":
+        from ltnet.model.fast import FastLTNet
+
+        model = FastLTNet(max_disp=config.max_disp, reference_ops=config.reference_ops)
+    else:
+        model = LTNet(max_disp=config.max_disp, warp_rounding=config.warp_rounding, reference_ops=config.reference_ops)
     if config.init_imagenet:
         load_imagenet_weights(model.feature, config.init_imagenet)
     if config.init_weights:

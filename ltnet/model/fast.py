@@ -1,0 +1,291 @@
+"""``FastLTNet``: the real-time member of the LTNet family (``StereoMatcher(model="fast")``).
+
+What it keeps of LTNet: the MobileNetV2 features (its first three blocks, down to 1/8, with the
+default model's weights as the starting point), the cosine correlation and the Geometry Target
+Volume at 1/4 resolution (the native operators ``correlation_volumes`` and
+``geometry_target_volume``), top-k soft-argmin regression (``topk_soft_argmin``) and
+superpixel-style upsampling of the 1/4 disparity. What it drops, because it is where the
+default model's time goes on a CPU (docs/realtime.md): the 1/16 and 1/32 backbone stages and
+their decoder, the 3-D hourglass (replaced by a 2-D hourglass over the volume with its
+disparities as channels, as LightStereo and MobileStereoNet-2D do), the left-right refinement and
+the full-resolution StereoDRNet refinement (replaced by upsampling weights predicted at 1/4 from
+the features, the 1/2 MobileNetV2 map and the image, folded into channels by pixel-unshuffle).
+
+Shape letters: B batch, C channels, D disparity bins (max_disp / 4), H x W image,
+h x w = H/4 x W/4.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from types import ModuleType
+from typing import Any
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from . import checkpoint as _ckpt
+from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
+from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K
+from .layers import BasicConv
+from .upsampling import NEIGHBOURS, context_upsample
+
+__all__ = ["FastLTNet", "FAST_MODEL", "FAST_OUTPUT_NAMES", "FAST_LOSS_WEIGHTS", "FAST_LOSS_TARGETS"]
+
+# The name a checkpoint's metadata gives this network ("model": "fast").
+FAST_MODEL = "fast"
+# MobileNetV2 blocks kept: block0 (1/2, 16 ch), block1 (1/4, 24), block2 (1/8, 32).
+BACKBONE_BLOCKS = 3
+FEATURE_CHANNELS_4 = 32  # the decoded 1/4 feature
+MATCH_CHANNELS = 32  # the matching descriptor fed to the correlation
+TARGET_CHANNELS = 4  # GTV channels: target features per disparity
+# The 2-D hourglass over the volume: channels at 1/4, 1/8, 1/16.
+HOURGLASS_CHANNELS = (32, 48, 64)
+GUIDE_CHANNELS = 32  # the upsampling-weight head
+# Train-mode outputs, their loss weights and the ground truth each is compared with (see
+# ltnet.train.losses.LTNetLoss): the final disparity, then both views' 1/4 disparities x4.
+FAST_OUTPUT_NAMES = ("final", "left_low", "right_low")
+FAST_LOSS_WEIGHTS = (1.0, 0.5, 0.5)
+FAST_LOSS_TARGETS = ("left_full", "left_low", "right_low")
+
+_OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
+
+
+def _conv(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> BasicConv:
+    return BasicConv(in_channels, out_channels, kernel, stride, kernel // 2)
+
+
+class VolumeHourglass(nn.Module):
+    """2-D hourglass over a cost volume whose disparities are channels: 1/4 -> 1/8 -> 1/16 and back,
+    skip connections added, then a 3x3 convolution to D cost channels (higher = more likely).
+
+    Args:
+        in_channels: channels of the stacked volume and guide features.
+        num_bins: D, the cost channels out.
+    """
+
+    def __init__(self, in_channels: int, num_bins: int) -> None:
+        super().__init__()
+        c4, c8, c16 = HOURGLASS_CHANNELS
+        self.stem = nn.Sequential(_conv(in_channels, c4, 1), _conv(c4, c4))
+        self.down8 = nn.Sequential(_conv(c4, c8, stride=2), _conv(c8, c8))
+        self.down16 = nn.Sequential(_conv(c8, c16, stride=2), _conv(c16, c16))
+        self.up8 = _conv(c16, c8, 1)
+        self.fuse8 = _conv(c8, c8)
+        self.up4 = _conv(c8, c4, 1)
+        self.fuse4 = _conv(c4, c4)
+        self.cost = nn.Conv2d(c4, num_bins, 3, 1, 1)
+
+    def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, h, w) -> (B, D, h, w)."""
+        x4 = self.stem(volume)
+        x8 = self.down8(x4)
+        x16 = self.down16(x8)
+        # 1x1 convolutions at the coarse level, then bilinear upsampling: a quarter of the
+        # multiply-adds of a transposed convolution, and no checkerboard.
+        up = F.interpolate(self.up8(x16), size=x8.shape[-2:], mode="bilinear", align_corners=False)
+        x8 = self.fuse8(x8 + up)
+        up = F.interpolate(self.up4(x8), size=x4.shape[-2:], mode="bilinear", align_corners=False)
+        x4 = self.fuse4(x4 + up)
+        return self.cost(x4)
+
+
+class FastLTNet(nn.Module):
+    """The real-time LTNet: about 3 GFLOP at 320x640 / 64 against the default model's 77.6.
+
+    Args:
+        max_disp: D_max in full-resolution pixels, a positive multiple of 32 (D = max_disp / 4
+            bins at 1/4 resolution; the cost head has D outputs, so unlike :class:`LTNet` the
+            weights depend on it: a checkpoint loads only at the max_disp it was trained with,
+            and :func:`ltnet.model.loading.load_model` runs it there and clips). Default: 192.
+        reference_ops: call the plain-torch operators (``ltnet.ops.reference``) instead of the
+            native kernels. Default: False.
+
+    Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
+    1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
+    confidence and test-time adaptation work unchanged). Train-mode ``forward`` returns
+    [final (B, H, W), left 1/4 x4 (B, h, w), right 1/4 x4 (B, h, w)] in full-resolution pixels
+    (:data:`FAST_OUTPUT_NAMES`).
+
+    Example:
+        >>> model = FastLTNet(max_disp=64, reference_ops=True).eval()
+        >>> left = right = torch.randn(1, 3, 64, 128)
+        >>> model(left, right).shape
+        torch.Size([1, 1, 64, 128])
+    """
+
+    model_name = FAST_MODEL
+    output_names = FAST_OUTPUT_NAMES
+    loss_weights = FAST_LOSS_WEIGHTS
+    loss_targets = FAST_LOSS_TARGETS
+
+    def __init__(self, max_disp: int = 192, reference_ops: bool = False) -> None:
+        super().__init__()
+        if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
+            raise ValueError(f"FastLTNet: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp!r}")
+        self.max_disp = max_disp
+        self.reference_ops = reference_ops
+        c2, c4, c8 = FEATURE_CHANNELS[:BACKBONE_BLOCKS]
+        # Named as in LTNet, so the default model's backbone weights load into it.
+        self.feature = MobileNetV2Backbone(blocks=BACKBONE_BLOCKS)
+        self.decode = _conv(c4 + c8, FEATURE_CHANNELS_4)
+        self.match = nn.Conv2d(FEATURE_CHANNELS_4, MATCH_CHANNELS, 1)
+        self.target = nn.Conv2d(FEATURE_CHANNELS_4, TARGET_CHANNELS, 1, bias=False)
+        volume_channels = self.num_bins * (1 + TARGET_CHANNELS) + FEATURE_CHANNELS_4
+        self.hourglass = VolumeHourglass(volume_channels, self.num_bins)
+        # Upsampling weights: 1/4 feature + 1/2 map (unshuffled by 2) + image (unshuffled by 4) +
+        # the 1/4 disparity -> 9 weights for each of the 4x4 full-resolution pixels.
+        guide_in = FEATURE_CHANNELS_4 + 4 * c2 + COST_SCALE * COST_SCALE * 3 + 1
+        self.guide = nn.Sequential(_conv(guide_in, GUIDE_CHANNELS, 1), _conv(GUIDE_CHANNELS, GUIDE_CHANNELS))
+        self.upsample_weights = nn.Conv2d(GUIDE_CHANNELS, NEIGHBOURS * COST_SCALE * COST_SCALE, 1)
+
+    # -- configuration -------------------------------------------------------------------------
+
+    @property
+    def reference_ops(self) -> bool:
+        """Whether the plain-torch operators are used instead of the native kernels."""
+        return self._reference_ops
+
+    @reference_ops.setter
+    def reference_ops(self, value: bool) -> None:
+        self._ops = importlib.import_module(_OPS_MODULES[bool(value)])
+        self._reference_ops = bool(value)
+
+    @property
+    def ops(self) -> ModuleType:
+        """The operator namespace: ``ltnet.ops`` or ``ltnet.ops.reference``."""
+        return self._ops
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
+        state.pop("_ops", None)  # a module cannot be pickled: re-imported on restore
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        super().__setstate__(state)
+        self._ops = importlib.import_module(_OPS_MODULES[self._reference_ops])
+
+    @property
+    def num_bins(self) -> int:
+        """D, the disparity bins of the 1/4 cost volume."""
+        return self.max_disp // COST_SCALE
+
+    # -- forward -------------------------------------------------------------------------------
+
+    def _features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Image -> (1/4 feature (B, 32, h, w), 1/2 MobileNetV2 map (B, 16, H/2, W/2))."""
+        x2, x4, x8 = self.feature.levels(image)
+        up = F.interpolate(x8, size=x4.shape[-2:], mode="bilinear", align_corners=False)
+        return self.decode(torch.cat((x4, up), dim=1)), x2
+
+    def _cost(self, corr: torch.Tensor, target: torch.Tensor, side: str, feature: torch.Tensor) -> torch.Tensor:
+        """Correlation (B, 1, D, h, w), the other view's target features, the own feature -> cost (B, D, h, w)."""
+        B, _, D, h, w = corr.shape
+        # The correlation is the attention of every target channel: the GTV's A_corr without
+        # its 3-D stem, which would cost more than the whole 2-D hourglass.
+        attention = corr.expand(B, TARGET_CHANNELS, D, h, w)
+        volume = self.ops.geometry_target_volume(attention, target, side)
+        stacked = torch.cat((corr.reshape(B, D, h, w), volume.reshape(B, TARGET_CHANNELS * D, h, w), feature), dim=1)
+        return self.hourglass(stacked)
+
+    def _regress(self, cost: torch.Tensor) -> torch.Tensor:
+        # In float32: bfloat16 would round a disparity of 40 bins to a quarter bin.
+        return self.ops.topk_soft_argmin(cost.float(), TOP_K)
+
+    def _upsample(self, disp_low: torch.Tensor, feature: torch.Tensor, x2: torch.Tensor, image: torch.Tensor):
+        """1/4 disparity (bins) -> full-resolution disparity (pixels), weights from the guides."""
+        guide = torch.cat(
+            (
+                feature,
+                F.pixel_unshuffle(x2, 2),
+                F.pixel_unshuffle(image, COST_SCALE),
+                disp_low.to(feature.dtype) / self.num_bins,
+            ),
+            dim=1,
+        )
+        logits = F.pixel_shuffle(self.upsample_weights(self.guide(guide)), COST_SCALE)  # (B, 9, H, W)
+        weights = torch.softmax(logits.float(), dim=1)
+        return context_upsample(disp_low, weights) * COST_SCALE
+
+    def _run(self, left: torch.Tensor, right: torch.Tensor, right_view: bool) -> dict[str, torch.Tensor]:
+        _check_pair(left, right, self.max_disp)
+        feature_left, x2_left = self._features(left)
+        feature_right, _ = self._features(right)
+        corr_left, corr_right = self.ops.correlation_volumes(
+            self.match(feature_left), self.match(feature_right), self.num_bins
+        )
+        cost_left = self._cost(corr_left, self.target(feature_right), "left", feature_left)
+        disp_left = self._regress(cost_left)
+        out = {
+            "disp": self._upsample(disp_left, feature_left, x2_left, left),
+            "disp_left": disp_left,
+            "cost_left": cost_left,
+        }
+        if right_view:
+            cost_right = self._cost(corr_right, self.target(feature_left), "right", feature_right)
+            out["disp_right"] = self._regress(cost_right)
+        return out
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor | list[torch.Tensor]:
+        """Estimate the left view's disparity.
+
+        Args:
+            left: (B, 3, H, W) left image, RGB normalised with the ImageNet mean / std; H and W
+                multiples of 32.
+            right: (B, 3, H, W) right image, same normalisation.
+
+        Returns:
+            eval mode: (B, 1, H, W) disparity in pixels of the left view, >= 0.
+            train mode: [final (B, H, W), left 1/4 (B, h, w), right 1/4 (B, h, w)], pixels.
+        """
+        out = self._run(left, right, right_view=self.training)
+        if not self.training:
+            return out["disp"]
+        return [
+            out["disp"].squeeze(1),
+            out["disp_left"].squeeze(1) * COST_SCALE,
+            out["disp_right"].squeeze(1) * COST_SCALE,
+        ]
+
+    def forward_views(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The final left disparity with the 1/4 disparities of both views and the peak mass, in
+        the keys of :meth:`LTNet.forward_views` (``disp_lrr_low`` is the left 1/4 disparity: this
+        network has no left-right refinement). Costs one more hourglass pass than :meth:`forward`
+        (the right view's)."""
+        out = self._run(left, right, right_view=True)
+        probability = torch.softmax(out["cost_left"].float(), dim=1)
+        return {
+            "disp": out["disp"],
+            "disp_left_low": out["disp_left"] * COST_SCALE,
+            "disp_lrr_low": out["disp_left"] * COST_SCALE,
+            "disp_right_low": out["disp_right"] * COST_SCALE,
+            "topk_mass": probability.topk(TOP_K, dim=1).values.sum(dim=1, keepdim=True),
+        }
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def metadata(self) -> dict[str, Any]:
+        """What :func:`ltnet.model.loading.load_model` needs to rebuild this model."""
+        from .. import __version__
+
+        return {"model": FAST_MODEL, "max_disp": self.max_disp, "ltnet_version": __version__}
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""
+        _ckpt.write_checkpoint(path, self.state_dict(), self.metadata())
+
+
+def _check_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:
+    if left.dim() != 4 or left.shape[1] != 3:
+        raise ValueError(f"FastLTNet: left must be (B, 3, H, W), got {tuple(left.shape)}")
+    if right.shape != left.shape:
+        raise ValueError(f"FastLTNet: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}")
+    if not left.is_floating_point() or right.dtype != left.dtype:
+        raise ValueError(f"FastLTNet: left and right must share a floating dtype, got {left.dtype} and {right.dtype}")
+    H, W = left.shape[-2:]
+    if H % SIZE_MULTIPLE or W % SIZE_MULTIPLE:
+        raise ValueError(f"FastLTNet: H and W must be multiples of {SIZE_MULTIPLE} (pad the images), got {H} x {W}")
+    if max_disp > W:
+        raise ValueError(f"FastLTNet: max_disp ({max_disp}) must not exceed the image width ({W})")

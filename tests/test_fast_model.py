@@ -1,0 +1,174 @@
+"""FastLTNet, the real-time network: its operators against the plain-torch references, its
+training outputs and loss, its checkpoints and their refusals, and StereoMatcher(model="fast")."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from ltnet.inference import StereoMatcher
+from ltnet.model import LTNet, load_model
+from ltnet.model.backbone import MobileNetV2Backbone
+from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet
+from ltnet.model.loading import load_weights_into
+from ltnet.train.losses import LTNetLoss
+from ltnet.train.objectives import SupervisedObjective
+
+
+def _pair(height=64, width=128, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(1, 3, height, width, generator=g), torch.randn(1, 3, height, width, generator=g)
+
+
+@pytest.fixture(scope="module")
+def trained_like() -> FastLTNet:
+    """A seeded FastLTNet with non-trivial BatchNorm statistics (one train-mode pass)."""
+    torch.manual_seed(0)
+    model = FastLTNet(max_disp=64)
+    with torch.no_grad():
+        model.train()(*_pair(seed=5))
+    return model.eval()
+
+
+def test_backbone_blocks_give_the_first_levels_of_the_whole_backbone():
+    torch.manual_seed(0)
+    whole = MobileNetV2Backbone().eval()
+    trunk = MobileNetV2Backbone(blocks=3).eval()
+    trunk.load_state_dict({k: v for k, v in whole.state_dict().items() if k in trunk.state_dict()})
+    image = torch.randn(1, 3, 64, 64)
+    with torch.no_grad():
+        levels = whole.levels(image)
+        x4, x8, *_ = whole(image)
+        ours = trunk.levels(image)
+    assert [tuple(t.shape) for t in ours] == [(1, 16, 32, 32), (1, 24, 16, 16), (1, 32, 8, 8)]
+    for a, b in zip(ours, levels):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(ours[1], x4)
+    torch.testing.assert_close(ours[2], x8)
+    with pytest.raises(ValueError, match="blocks must be in"):
+        MobileNetV2Backbone(blocks=0)
+
+
+def test_native_operators_match_the_reference_ones(trained_like):
+    reference = FastLTNet(max_disp=64, reference_ops=True).eval()
+    reference.load_state_dict(trained_like.state_dict())
+    left, right = _pair()
+    with torch.no_grad():
+        ours = trained_like.forward_views(left, right)
+        theirs = reference.forward_views(left, right)
+    for key in theirs:
+        torch.testing.assert_close(ours[key], theirs[key], atol=1e-4, rtol=1e-4)
+
+
+def test_eval_output_is_the_views_disparity_and_in_range(trained_like):
+    left, right = _pair()
+    with torch.no_grad():
+        disp = trained_like(left, right)
+        views = trained_like.forward_views(left, right)
+    assert disp.shape == (1, 1, 64, 128)
+    torch.testing.assert_close(disp, views["disp"])
+    # A convex combination of soft-argmin values in [0, D - 1] bins, times 4.
+    assert float(disp.min()) >= 0 and float(disp.max()) <= 4 * (64 // 4 - 1) + 1e-4
+    for key in ("disp_left_low", "disp_lrr_low", "disp_right_low", "topk_mass"):
+        assert views[key].shape == (1, 1, 16, 32), key
+    assert float(views["topk_mass"].min()) >= 0 and float(views["topk_mass"].max()) <= 1 + 1e-6
+
+
+def test_train_mode_outputs_feed_the_loss_and_reach_every_parameter():
+    torch.manual_seed(0)
+    model = FastLTNet(max_disp=64).train()
+    left, right = _pair()
+    outputs = model(left, right)
+    assert [tuple(o.shape) for o in outputs] == [(1, 64, 128), (1, 16, 32), (1, 16, 32)]
+    gt = torch.full((1, 1, 64, 128), 10.0)
+    objective = SupervisedObjective(64, model="fast")
+    assert objective.components == (*FAST_OUTPUT_NAMES, "epe")
+    loss, parts = objective(model, {"left": left, "right": right, "disp": gt, "valid": gt > 0})
+    loss.backward()
+    assert set(parts) == {*FAST_OUTPUT_NAMES, "epe"}
+    # Hand check of the weighted sum: 1.0 final + 0.5 left_low + 0.5 right_low.
+    expected = parts["final"] + 0.5 * parts["left_low"] + 0.5 * parts["right_low"]
+    torch.testing.assert_close(loss.detach(), expected)
+    missing = [name for name, p in model.named_parameters() if p.grad is None]
+    assert missing == []
+
+
+def test_loss_refuses_outputs_that_do_not_pair_with_targets():
+    with pytest.raises(ValueError, match="names and targets"):
+        LTNetLoss(64, weights=(1.0,), names=("final",), targets=("left_low",))
+    with pytest.raises(ValueError, match="targets must be among"):
+        LTNetLoss(64, weights=(1.0, 1.0), names=("final", "x"), targets=("left_full", "middle"))
+
+
+def test_checkpoint_round_trip_rebuilds_the_fast_network(tmp_path, trained_like):
+    path = tmp_path / "fast.pt"
+    trained_like.save(path)
+    loaded = load_model(path, max_disp=32)  # a smaller range runs at the trained one
+    assert isinstance(loaded, FastLTNet) and loaded.max_disp == 64
+    left, right = _pair()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(left, right), trained_like(left, right))
+    with pytest.raises(ValueError, match="at most 64 px"):
+        load_model(path, max_disp=96)
+    with pytest.raises(ValueError, match="holds the 'fast' model"):
+        load_model(path, max_disp=64, model="default")
+    with pytest.raises(ValueError, match="not a published LTNet"):
+        load_model(path, max_disp=64, kind="published")
+
+
+def test_starts_from_an_ltnet_checkpoint_with_the_shared_backbone(tmp_path):
+    torch.manual_seed(1)
+    teacher = LTNet(max_disp=64)
+    path = tmp_path / "ltnet.pt"
+    teacher.save(path)
+    torch.manual_seed(2)
+    student = FastLTNet(max_disp=64)
+    decode_before = student.decode.conv.weight.clone()
+    load_weights_into(student, path, "--init-weights")
+    for key, value in student.feature.state_dict().items():
+        torch.testing.assert_close(value, teacher.feature.state_dict()[key])
+    torch.testing.assert_close(student.decode.conv.weight, decode_before)
+    with pytest.raises(ValueError, match="cannot|not an LTNet checkpoint"):
+        load_weights_into(student, {"state_dict": {"x": torch.zeros(1)}, "metadata": {}}, "--init-weights")
+    with pytest.raises(ValueError, match="holds the 'default' model"):
+        load_model(path, max_disp=64, model="fast")
+
+
+def test_rejects_bad_shapes_with_named_arguments(trained_like):
+    with pytest.raises(ValueError, match="multiple of 32"):
+        FastLTNet(max_disp=40)
+    left, right = _pair()
+    with pytest.raises(ValueError, match="right must have the shape"):
+        trained_like(left, right[..., :64])
+    with pytest.raises(ValueError, match="multiples of 32"):
+        trained_like(left[..., :60], right[..., :60])
+
+
+def test_stereo_matcher_runs_the_fast_model_and_clips_to_max_disp(trained_like, tmp_path):
+    path = tmp_path / "fast.pt"
+    trained_like.save(path)
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (50, 90, 3), dtype=np.uint8)
+    right = np.roll(left, -4, axis=1)
+    matcher = StereoMatcher(path, max_disp=20)
+    assert matcher.model_name == "fast" and matcher.network_max_disp == 64
+    disp, confidence = matcher.compute(left, right, return_confidence=True)
+    assert disp.shape == confidence.shape == (50, 90) and disp.dtype == np.float32
+    assert float(disp.max()) <= 20 and float(disp.min()) >= 0
+    plain = StereoMatcher(path, max_disp=20, optimize=False).compute(left, right)
+    np.testing.assert_allclose(disp, plain, atol=1e-3)
+    with pytest.raises(ValueError, match="at most 64 px"):
+        StereoMatcher(path, max_disp=100)
+    with pytest.raises(ValueError, match="model must be one of"):
+        StereoMatcher(model="quick")
+
+
+def test_packaged_fast_model_is_chosen_by_name():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no weights shipped: a seeded random network
+        matcher = StereoMatcher(model="fast", max_disp=64)
+    assert isinstance(matcher.model, FastLTNet)
+    assert matcher.model_name == "fast"
