@@ -7,43 +7,43 @@ import platform
 import torch
 
 from .model.loading import default_weights_available
-from .precision import resolve_precision
+from .precision import onednn_isa_cap, read_cpuinfo, resolve_precision
 
 __all__ = ["runtime_info"]
 
 # The public ops whose native kernels `runtime_info` reports.
 _NATIVE_OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
-# CPU flags (from /proc/cpuinfo) that decide which fp32 / bf16 kernels oneDNN can use.
-_CPU_FLAGS = (
+# CPU flags (from /proc/cpuinfo) that decide which fp32 / bf16 kernels oneDNN can use: x86's,
+# then ARM's (aarch64 "Features": NEON, SVE, bf16 and int8 matrix multiply).
+CPU_FLAGS = (
     "avx2",
+    "fma",
     "avx512f",
     "avx512bw",
     "avx512vl",
+    "avx512dq",
     "avx512_vnni",
     "avx512_bf16",
     "avx512_fp16",
+    "avx_vnni",
+    "avx_ne_convert",
     "amx_tile",
     "amx_bf16",
     "amx_int8",
     "amx_fp16",
+    "asimd",
+    "asimddp",
+    "sve",
+    "sve2",
+    "bf16",
+    "i8mm",
 )
 
 
 def _cpuinfo() -> tuple[str, list[str]]:
-    """(CPU model name, the flags of _CPU_FLAGS it has) from /proc/cpuinfo; ("", []) elsewhere."""
-    model, present = "", set()
-    try:
-        with open("/proc/cpuinfo") as file:
-            for line in file:
-                key, _, value = line.partition(":")
-                if key.strip() == "model name" and not model:
-                    model = value.strip()
-                elif key.strip() == "flags":
-                    present = set(value.split())
-                    break
-    except OSError:  # not Linux
-        pass
-    return model, [flag for flag in _CPU_FLAGS if flag in present]
+    """(CPU model name, the flags of CPU_FLAGS it has) from /proc/cpuinfo; ("", []) elsewhere."""
+    model, present = read_cpuinfo()
+    return model, [flag for flag in CPU_FLAGS if flag in present]
 
 
 def runtime_info() -> dict[str, str]:
@@ -51,7 +51,8 @@ def runtime_info() -> dict[str, str]:
 
     Returns:
         dict of printable values: ``ltnet``, ``torch``, ``built_with_torch``, ``native_kernels``,
-        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability``, ``cpu_flags``,
+        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability`` (ATen's kernels' level, and
+        oneDNN's cap where one is set), ``onednn_isa`` (that cap, or "no cap"), ``cpu_flags``,
         ``auto_precision`` (what ``precision="auto"`` runs here, and why).
     """
     import ltnet
@@ -67,6 +68,7 @@ def runtime_info() -> dict[str, str]:
     except ImportError as error:
         kernels = f"not loaded ({error})"
     cpu_model, flags = _cpuinfo()
+    cap = onednn_isa_cap()
     return {
         "ltnet": ltnet.__version__,
         "torch": torch.__version__,
@@ -75,7 +77,8 @@ def runtime_info() -> dict[str, str]:
         "default_weights": "shipped" if default_weights_available() else "not shipped (random init)",
         "threads": str(torch.get_num_threads()),
         "cpu": cpu_model or platform.processor() or platform.machine(),
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability() + (f", oneDNN capped at {cap}" if cap else ""),
+        "onednn_isa": f"capped at {cap}" if cap else "no cap",
         "cpu_flags": " ".join(flags) if flags else "unknown",
         "auto_precision": "{} ({})".format(*resolve_precision("auto")),
     }
