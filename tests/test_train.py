@@ -7,6 +7,7 @@ Everything runs the real LTNet at 64 x 128, max_disp 32, batch 1, one thread, fo
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -35,6 +36,13 @@ from ltnet.train.trainer import _StopRequest, build_model
 
 HEIGHT, WIDTH, MAX_DISP = 64, 128, 32
 PAIRS = 3
+# LTNet's parameters by state_dict prefix, for comparing bf16 and fp32 gradients.
+BF16_GRADIENT_GROUPS = {
+    "backbone": ("feature", "feature_up", "stem_2", "stem_4"),
+    "matching": ("conv", "desc", "corr_stem", "semantic", "agg"),
+    "aggregation": ("hourglass_fusion", "mid_8x", "mid_16x"),
+    "refinement": ("consis_refinement", "spx", "spx_2", "spx_4", "refinement"),
+}
 # Scene disparities stay below max_disp, so every pixel is supervised.
 SCENE_MAX_DISP = 24.0
 
@@ -201,19 +209,79 @@ class TestTrain:
         after = evaluate_model(LTNet.load(trained / "final.pt"), dataset).mean["epe"]
         assert after < 0.8 * before
 
-    def test_bf16_training_follows_fp32(self, data, trained, tmp_path):
-        code = run_cli(
-            ["train", *tiny(data), "--steps", "4", "--out", tmp_path, "--log-every", "1", "--precision", "bf16"]
+    @pytest.mark.bf16_training
+    def test_bf16_gradients_follow_fp32(self, data):
+        """One training step's gradients under bf16 autocast against fp32: the same weights
+        (the shipped ones, at max_disp 32), the same batch (two of the tiny set's pairs).
+
+        Why not losses after a few steps from the seeded initialisation: there the soft
+        argmin's top-2 bins are near-ties at every pixel and bf16 rounding decides which ones
+        win, so the bf16 gradient of everything before the cost volume is uncorrelated with
+        fp32's (cosine -0.12 to 0.34, measured on an AVX2 EPYC) and Adam's first steps, which move every weight by about
+        lr * sign(gradient), take the two runs apart: on a Zen 4 EPYC one loss of four was
+        20 % off, on an AMX Xeon within 3 %, as the rounding of each ISA happens to fall.
+
+        The bounds: from trained weights, per layer group, cosine >= 0.85 and norm ratio
+        (bf16 / fp32) in [0.6, 1.67]; the losses within 5 %. Measured on an AVX2 EPYC (bf16
+        emulated by ATen's kernels, which round operands and outputs to bf16 and sum in fp32
+        as oneDNN's native ones do), over 8 batches of 2 pairs (6 synthetic, 2 of this set), at ATen's
+        AVX2 and (with oneDNN at SSE41) default levels: cosine 0.943-0.998, ratio 0.83-1.28,
+        losses within 0.9 %. The norm is the noisier measure: a few pixels whose top-2 bins
+        change carry much of it (one pair alone: ratio 0.55-1.17, hence two). The bounds leave
+        about twice the measured spread for the other ISAs' rounding, and fail if bf16
+        autocast breaks: zero or NaN gradients, a wrong sign or scale, autocast not running.
+        """
+        from torch.utils.data import default_collate
+
+        import ltnet.model.loading
+        from ltnet.model import load_model
+        from ltnet.train.data import build_train_dataset
+        from ltnet.train.objectives import SupervisedObjective
+
+        if not ltnet.model.loading.default_weights_available():
+            pytest.skip("no shipped default weights (random weights have no meaningful gradient direction)")
+        config = make_config(
+            overrides={
+                "dataset": "list",
+                "list_file": str(data / "train.txt"),
+                "data_root": str(data),
+                "steps": 1,
+                "batch_size": 2,
+                "crop": (HEIGHT, WIDTH),
+                "max_disp": MAX_DISP,
+                "jitter": False,
+                "occlusion_prob": 0.0,
+            }
         )
-        assert code == 0
-        fp32, bf16 = log_rows(trained / "log.csv"), log_rows(tmp_path / "log.csv")
-        # Same initialisation and batches: the losses differ by bfloat16 rounding only (measured
-        # within 3 % at every step), and they do differ (the forward pass ran under autocast).
-        # Weights after 4 Adam steps are not compared: Adam's early steps amplify rounding.
-        for a, b in zip(fp32, bf16):
-            loss_fp32, loss_bf16 = float(a["loss"]), float(b["loss"])
-            assert loss_bf16 != loss_fp32 and abs(loss_bf16 - loss_fp32) < 0.1 * loss_fp32
-        assert float(bf16[-1]["loss"]) < float(bf16[0]["loss"])
+        dataset = build_train_dataset(config)
+        batch = default_collate([dataset[0], dataset[1]])
+        start = load_model(None, max_disp=MAX_DISP)
+        assert {n.split(".")[0] for n, _ in start.named_parameters()} == set().union(*BF16_GRADIENT_GROUPS.values())
+
+        def gradients(precision: str) -> tuple[float, dict[str, torch.Tensor]]:
+            model = copy.deepcopy(start).train()
+            loss, _ = SupervisedObjective(MAX_DISP, precision=precision)(model, batch)
+            loss.backward()
+            groups = {}
+            for group, modules in BF16_GRADIENT_GROUPS.items():
+                grads = [
+                    (p.grad if p.grad is not None else torch.zeros_like(p)).flatten()
+                    for n, p in model.named_parameters()
+                    if n.split(".")[0] in modules
+                ]
+                groups[group] = torch.cat(grads).double()
+            return float(loss.detach()), groups
+
+        loss_fp32, fp32 = gradients("fp32")
+        loss_bf16, bf16 = gradients("bf16")
+        assert loss_bf16 != loss_fp32 and abs(loss_bf16 - loss_fp32) < 0.05 * loss_fp32  # the forward ran in bf16
+        for group in BF16_GRADIENT_GROUPS:
+            a, b = fp32[group], bf16[group]
+            assert torch.isfinite(b).all(), group
+            assert not torch.equal(a, b), group
+            cosine = float(a @ b / (a.norm() * b.norm()))
+            ratio = float(b.norm() / a.norm())
+            assert cosine >= 0.85 and 0.6 <= ratio <= 1.67, f"{group}: cosine {cosine:.4f}, norm ratio {ratio:.3f}"
 
     def test_resume_from_a_snapshot_reproduces_the_run(self, data, trained, tmp_path):
         (tmp_path / "step_00000002.pt").write_bytes((trained / "step_00000002.pt").read_bytes())
