@@ -104,12 +104,15 @@ class TestFolderRun:
         assert scored["photometric"] == float("inf") and scored["pairs"] == 2
 
     def test_adapted_weights_are_the_best_held_out_ones(self, tmp_path, folders, weights):
-        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)
+        # fp32, on every CPU: "auto" is bf16 where the CPU has AVX512-BF16 or AMX, and a bf16
+        # score depends on the kernels that run it (the weights' layout, the ISA), so a re-score
+        # need not reproduce it (1.1 % off on a Zen 4 EPYC) and which step wins can change.
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, precision="fp32", **FAST)
         if summary["kept_start"]:
             pytest.skip("no step beat the start on this tiny run (checked by the guard-rail test)")
         assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(tmp_path / "run" / "best.pt"))
-        # best.pt's held-out score, recomputed, is the summary's
-        objective = SelfSupervisedObjective(MAX_DISP, precision="auto")  # the run's default
+        # best.pt's held-out score, recomputed (other layout: channels-first), is the summary's
+        objective = SelfSupervisedObjective(MAX_DISP, precision="fp32")
         held = _held_out_dataset(folders, summary["held_out_names"])
         rescored = PhotometricScorer(objective)(LTNet.load(tmp_path / "run" / "best.pt").eval(), held, "cpu")
         assert rescored["photometric"] == pytest.approx(summary["held_out_after"], rel=1e-3)
@@ -197,7 +200,10 @@ class TestAdaptCommand:
 
 class TestMatcherAdaptation:
     def test_adapted_compute_leaves_the_model_and_matches_adapt_to_pair(self, weights):
-        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2)
+        # fp32 on every CPU ("auto" adapts in bf16 on AVX512-BF16 / AMX CPUs): this checks the
+        # bookkeeping and the equivalence with adapt_to_pair; bf16 adaptation is checked below
+        # on trained weights (random ones diverged in bf16 at the second step on a Zen 4 EPYC).
+        matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, precision="fp32")
         before = {k: v.clone() for k, v in matcher.model.state_dict().items()}
         left, right = _scene(7)
         disparity = matcher.compute(left, right)
@@ -212,6 +218,28 @@ class TestMatcherAdaptation:
 
         expected = adapt_to_pair(matcher.model, tensor(left), tensor(right), steps=2, precision=matcher.precision).disp
         np.testing.assert_allclose(disparity, expected[0, 0].float().numpy(), atol=1e-3)
+
+    @pytest.mark.bf16_training
+    def test_bf16_adaptation_of_trained_weights_stays_finite_and_near_fp32(self):
+        # The shipped weights, 2 steps on a smooth random pair under bf16 autocast: every step's
+        # loss finite (no divergence: 3 check entries), and the guard's measure of each step
+        # within 15 % of fp32's (measured 4.6, 2.5 and 5.1 % on an AVX2 EPYC, bf16 emulated:
+        # the photometric error of a well-matched pair is small, 0.02, and bf16 rounds the
+        # disparity it is measured at).
+        import ltnet.model.loading
+        from ltnet.model import load_model
+        from ltnet.train.adapt import adapt_to_pair
+
+        if not ltnet.model.loading.default_weights_available():
+            pytest.skip("no shipped default weights")
+        model = load_model(None, max_disp=MAX_DISP)
+        left, right = (torch.from_numpy(v.astype(np.float32) / 255).permute(2, 0, 1)[None] for v in _scene(7))
+        records = {p: adapt_to_pair(model, left, right, steps=2, precision=p).record for p in ("fp32", "bf16")}
+        bf16, fp32 = records["bf16"], records["fp32"]
+        assert bf16.precision == "bf16" and bf16.diverged_at is None
+        assert len(bf16.loss) == 2 and len(bf16.check) == 3 and all(np.isfinite(bf16.loss + bf16.check))
+        assert bf16.check != fp32.check
+        np.testing.assert_allclose(bf16.check, fp32.check, rtol=0.15)
 
     def test_carry_starts_the_next_pair_from_the_adapted_weights(self, weights):
         matcher = StereoMatcher(weights, max_disp=MAX_DISP, adapt_steps=2, adapt_carry=True)

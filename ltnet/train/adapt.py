@@ -590,13 +590,15 @@ def adapt_to_folder(
     from ltnet.io.pairs import find_pairs, pair_folders
     from ltnet.model import load_model
     from ltnet.model.checkpoint import load_file
+    from ltnet.model.optimize import to_channels_last
 
     from .checkpoints import BEST_WEIGHTS, save_weights_atomically
     from .config import make_config
+    from .distributed import resolve_device
     from .objectives import SelfSupervisedObjective
     from .run_log import write_json
     from .scorers import PhotometricScorer
-    from .trainer import Trainer
+    from .trainer import TRAIN_CHANNELS_LAST_DIMS, TRAIN_CHANNELS_LAST_MIN_CHANNELS, Trainer
 
     options = AdaptConfig(
         steps=steps,
@@ -672,7 +674,16 @@ def adapt_to_folder(
         weight_change_penalty=weight_change_penalty,
     )
     scorer = PhotometricScorer(objective)
-    before = scorer(model, held_set, torch.device("cpu"))["photometric"]
+    # The start is scored as the trainer scores every later step (its device, its layout: the
+    # weights channels-last on the CPU, which the trainer would apply anyway), so that the guard
+    # compares like with like. In bf16 the layout alone moves the score (other kernels, other
+    # rounding: 5e-4 relative with emulated bf16 on an AVX2 EPYC; a re-score of best.pt in the
+    # other layout was 1.1 % off on a Zen 4 EPYC), which can exceed a short run's gain.
+    device = resolve_device(config.device, 0)
+    model.to(device)
+    if config.channels_last and device.type == "cpu":
+        to_channels_last(model, TRAIN_CHANNELS_LAST_MIN_CHANNELS, TRAIN_CHANNELS_LAST_DIMS)
+    before = scorer(model, held_set, device)["photometric"]
     trainer = Trainer(
         config, model=model, train_dataset=train_set, val_dataset=held_set, objective=objective, scorer=scorer
     )
