@@ -172,6 +172,7 @@ def test_default_sgbm_anchors_enter_the_loss(model, pair):
     assert "anchors" not in off.record.parts[0]
 
 
+@pytest.mark.bf16_training
 def test_auto_records_the_precision_that_ran(monkeypatch, model, pair):
     import ltnet.precision
 
@@ -181,6 +182,7 @@ def test_auto_records_the_precision_that_ran(monkeypatch, model, pair):
     assert adapt_to_pair(model, *pair, steps=1, lr=1e-4, precision="auto").record.precision == "bf16"
 
 
+@pytest.mark.bf16_training
 def test_bf16_runs_and_stays_finite(model, pair):
     result = adapt_to_pair(model, *pair, steps=2, lr=1e-4, precision="bf16")
     assert result.disp.dtype == torch.float32 and bool(torch.isfinite(result.disp).all())

@@ -22,7 +22,10 @@ from ltnet.train.scorers import PhotometricScorer
 MAX_DISP = 32
 HEIGHT, WIDTH = 64, 96
 TRUE_DISP = 4
-FAST = dict(steps=4, val_every=2, crop=(64, 96), max_disp=MAX_DISP, progress=False, threads=1)
+# fp32 on every CPU: "auto" is bf16 where the CPU has AVX512-BF16 or AMX, and a bf16 score depends
+# on the kernels that run it (the weights' layout, the ISA), so a re-score need not reproduce it
+# (1.1 % off on a Zen 4 EPYC) and which step wins can change. `ltnet adapt` runs "auto" below.
+FAST = dict(steps=4, val_every=2, crop=(64, 96), max_disp=MAX_DISP, progress=False, threads=1, precision="fp32")
 
 
 # Small cases: one thread runs them faster than two (conftest.one_thread).
@@ -104,10 +107,7 @@ class TestFolderRun:
         assert scored["photometric"] == float("inf") and scored["pairs"] == 2
 
     def test_adapted_weights_are_the_best_held_out_ones(self, tmp_path, folders, weights):
-        # fp32, on every CPU: "auto" is bf16 where the CPU has AVX512-BF16 or AMX, and a bf16
-        # score depends on the kernels that run it (the weights' layout, the ISA), so a re-score
-        # need not reproduce it (1.1 % off on a Zen 4 EPYC) and which step wins can change.
-        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, precision="fp32", **FAST)
+        summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)  # fp32
         if summary["kept_start"]:
             pytest.skip("no step beat the start on this tiny run (checked by the guard-rail test)")
         assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(tmp_path / "run" / "best.pt"))
