@@ -82,15 +82,19 @@ def test_train_mode_outputs_feed_the_loss_and_reach_every_parameter():
     model = FastLTNet(max_disp=64).train()
     left, right = _pair()
     outputs = model(left, right)
-    assert [tuple(o.shape) for o in outputs] == [(1, 64, 128), (1, 16, 32), (1, 16, 32)]
+    assert [tuple(o.shape) for o in outputs] == [(1, 64, 128)] + [(1, 16, 32)] * 4
     gt = torch.full((1, 1, 64, 128), 10.0)
     objective = SupervisedObjective(64, model="fast")
     assert objective.components == (*FAST_OUTPUT_NAMES, "epe")
     loss, parts = objective(model, {"left": left, "right": right, "disp": gt, "valid": gt > 0})
     loss.backward()
     assert set(parts) == {*FAST_OUTPUT_NAMES, "epe"}
-    # Hand check of the weighted sum: 1.0 final + 0.5 left_low + 0.5 right_low.
-    expected = parts["final"] + 0.5 * parts["left_low"] + 0.5 * parts["right_low"]
+    # Hand check of the weighted sum: 1.0 final, 0.3 each top-k 1/4 output, 0.5 each soft-argmin one.
+    expected = (
+        parts["final"]
+        + 0.3 * (parts["left_low"] + parts["right_low"])
+        + 0.5 * (parts["left_soft"] + parts["right_soft"])
+    )
     torch.testing.assert_close(loss.detach(), expected)
     missing = [name for name, p in model.named_parameters() if p.grad is None]
     assert missing == []

@@ -18,7 +18,12 @@ from pathlib import Path
 
 from ltnet.model.checkpoint import write_release_checkpoint
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ltnet" / "weights" / "ltnet_default.pt"
+WEIGHTS = Path(__file__).resolve().parents[1] / "ltnet" / "weights"
+# Per model: the packaged file and the document that records its runs.
+RELEASES = {
+    "default": (WEIGHTS / "ltnet_default.pt", "docs/default_weights.md"),
+    "fast": (WEIGHTS / "ltnet_fast.pt", "docs/realtime.md"),
+}
 
 
 def main() -> None:
@@ -28,8 +33,11 @@ def main() -> None:
     parser.add_argument("--data", required=True, help="what the weights were trained on")
     parser.add_argument("--training", required=True, help="how (runs, commands, machine)")
     parser.add_argument("--steps", type=int, required=True, help="training steps in all")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--model", choices=tuple(RELEASES), default="default", help="which packaged file")
+    parser.add_argument("--out", type=Path, default=None, help="default: the model's packaged file")
     args = parser.parse_args()
+    out, doc = RELEASES[args.model]
+    out = args.out or out
 
     report = json.loads(Path(args.scores).read_text())
     (row,) = [r for r in report["rows"] if Path(r["path"]).resolve() == Path(args.checkpoint).resolve()]
@@ -55,10 +63,10 @@ def main() -> None:
         f"over Motorcycle, Teddy, a SceneFlow frame and the OAK-D proxy, below 1 beats it): Motorcycle EPE "
         f"{record['motorcycle_epe']} px / bad-3 {record['motorcycle_bad3']} % (SGBM {record['sgbm_motorcycle_epe']} / "
         f"{record['sgbm_motorcycle_bad3']}), Teddy {record['teddy_epe']} / {record['teddy_bad3']} (SGBM "
-        f"{record['sgbm_teddy_epe']} / {record['sgbm_teddy_bad3']}); docs/default_weights.md"
+        f"{record['sgbm_teddy_epe']} / {record['sgbm_teddy_bad3']}); {doc}"
     )
-    write_release_checkpoint(args.checkpoint, args.out, **record)
-    print(f"wrote {args.out}: {json.dumps(record, indent=1)}")
+    write_release_checkpoint(args.checkpoint, out, **record)
+    print(f"wrote {out}: {json.dumps(record, indent=1)}")
 
 
 if __name__ == "__main__":

@@ -45,10 +45,12 @@ TARGET_CHANNELS = 4  # GTV channels: target features per disparity
 HOURGLASS_CHANNELS = (32, 48, 64)
 GUIDE_CHANNELS = 32  # the upsampling-weight head
 # Train-mode outputs, their loss weights and the ground truth each is compared with (see
-# ltnet.train.losses.LTNetLoss): the final disparity, then both views' 1/4 disparities x4.
-FAST_OUTPUT_NAMES = ("final", "left_low", "right_low")
-FAST_LOSS_WEIGHTS = (1.0, 0.5, 0.5)
-FAST_LOSS_TARGETS = ("left_full", "left_low", "right_low")
+# ltnet.train.losses.LTNetLoss): the final disparity, both views' 1/4 top-k disparities x4, and
+# both views' soft-argmin over all bins x4. Top-k passes gradient to two bins only, which from a
+# random start cannot raise the right bin; the full soft-argmin reaches every bin (docs/realtime.md).
+FAST_OUTPUT_NAMES = ("final", "left_low", "right_low", "left_soft", "right_soft")
+FAST_LOSS_WEIGHTS = (1.0, 0.3, 0.3, 0.5, 0.5)
+FAST_LOSS_TARGETS = ("left_full", "left_low", "right_low", "left_low", "right_low")
 
 _OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
 
@@ -106,8 +108,8 @@ class FastLTNet(nn.Module):
     Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
     1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
     confidence and test-time adaptation work unchanged). Train-mode ``forward`` returns
-    [final (B, H, W), left 1/4 x4 (B, h, w), right 1/4 x4 (B, h, w)] in full-resolution pixels
-    (:data:`FAST_OUTPUT_NAMES`).
+    [final (B, H, W), left and right 1/4 top-k disparities, left and right 1/4 soft-argmin
+    disparities (each (B, h, w))] in full-resolution pixels (:data:`FAST_OUTPUT_NAMES`).
 
     Example:
         >>> model = FastLTNet(max_disp=64, reference_ops=True).eval()
@@ -226,6 +228,7 @@ class FastLTNet(nn.Module):
         if right_view:
             cost_right = self._cost(corr_right, self.target(feature_left), "right", feature_right)
             out["disp_right"] = self._regress(cost_right)
+            out["cost_right"] = cost_right
         return out
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor | list[torch.Tensor]:
@@ -238,7 +241,8 @@ class FastLTNet(nn.Module):
 
         Returns:
             eval mode: (B, 1, H, W) disparity in pixels of the left view, >= 0.
-            train mode: [final (B, H, W), left 1/4 (B, h, w), right 1/4 (B, h, w)], pixels.
+            train mode: [final (B, H, W), left / right 1/4 top-k, left / right 1/4 soft-argmin
+            (each (B, h, w))], pixels.
         """
         out = self._run(left, right, right_view=self.training)
         if not self.training:
@@ -247,6 +251,8 @@ class FastLTNet(nn.Module):
             out["disp"].squeeze(1),
             out["disp_left"].squeeze(1) * COST_SCALE,
             out["disp_right"].squeeze(1) * COST_SCALE,
+            _soft_argmin(out["cost_left"]) * COST_SCALE,
+            _soft_argmin(out["cost_right"]) * COST_SCALE,
         ]
 
     def forward_views(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -275,6 +281,13 @@ class FastLTNet(nn.Module):
     def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""
         _ckpt.write_checkpoint(path, self.state_dict(), self.metadata())
+
+
+def _soft_argmin(cost: torch.Tensor) -> torch.Tensor:
+    """(B, D, h, w) cost -> (B, h, w) expected bin under the softmax over all D bins."""
+    probability = torch.softmax(cost.float(), dim=1)
+    bins = torch.arange(cost.shape[1], dtype=probability.dtype, device=cost.device).view(1, -1, 1, 1)
+    return (probability * bins).sum(dim=1)
 
 
 def _check_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:
