@@ -66,7 +66,21 @@ target_compile_definitions(_C PRIVATE TORCH_TARGET_VERSION=${LTNET_TORCH_TARGET_
 # libtorch, so this library neither compiles OpenMP regions nor links an OpenMP runtime.
 target_compile_options(_C PRIVATE -O3 -Wall -Wextra -Wno-unused-parameter)
 if(LTNET_NATIVE_ARCH)
-  target_compile_options(_C PRIVATE -march=native)
+  # No instruction set is assumed: the compiler targets the build machine, x86 or ARM. GCC and
+  # Clang take -march=native on x86 and on Linux aarch64; -mcpu=native is ARM's own spelling (and
+  # what older Apple Clang accepts); a compiler that takes neither builds for its default target.
+  include(CheckCXXCompilerFlag)
+  check_cxx_compiler_flag(-march=native LTNET_HAS_MARCH_NATIVE)
+  if(LTNET_HAS_MARCH_NATIVE)
+    target_compile_options(_C PRIVATE -march=native)
+  else()
+    check_cxx_compiler_flag(-mcpu=native LTNET_HAS_MCPU_NATIVE)
+    if(LTNET_HAS_MCPU_NATIVE)
+      target_compile_options(_C PRIVATE -mcpu=native)
+    else()
+      message(STATUS "ltnet: the compiler takes neither -march=native nor -mcpu=native; building for its default target")
+    endif()
+  endif()
 endif()
 if(LTNET_SANITIZE)
   # float-cast-overflow is not part of "undefined" in GCC; it checks the warp's float -> column casts.
