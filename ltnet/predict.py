@@ -12,13 +12,13 @@ Shape letters: H x W image size.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ._types import PathLike
 from .inference import StereoMatcher
 from .io.calibration import Calibration
 from .io.outputs import (
@@ -33,7 +33,6 @@ from .io.pairs import ImagePair, check_pairs, pair_folders, read_pair
 
 __all__ = ["Prediction", "predict_pairs", "predict_folder"]
 
-PathLike = str | os.PathLike
 # A matcher, a function that builds one (called once the inputs are checked), or None for
 # StereoMatcher() with the shipped weights.
 MatcherLike = StereoMatcher | Callable[[], StereoMatcher] | None

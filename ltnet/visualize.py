@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ._types import PathLike
+
 __all__ = [
     "COLOR_PERCENTILE",
     "colorize_disparity",
@@ -20,7 +22,6 @@ __all__ = [
     "write_ply",
 ]
 
-PathLike = str | os.PathLike
 
 # Colour scale of colorize_disparity when no vmax is given: the 99th percentile of the finite
 # disparities, so a few wild pixels (occlusions, borders) do not wash out the whole image.

@@ -11,7 +11,6 @@ Shape letters: H x W image size.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from .._types import PathLike
 from .formats import (
     DataFormatError,
     read_disparity,
@@ -53,7 +53,6 @@ __all__ = [
     "build_dataset",
 ]
 
-PathLike = str | os.PathLike
 Transform = Callable[[dict[str, Any]], dict[str, Any]]
 DispReader = Callable[[Path], tuple[np.ndarray, np.ndarray]]
 

@@ -20,13 +20,14 @@ Shape letters: H x W image size. Images are returned as float32 RGB (H, W, 3) in
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+
+from .._types import PathLike
 
 __all__ = [
     "DataFormatError",
@@ -47,7 +48,6 @@ __all__ = [
     "read_disparity",
 ]
 
-PathLike = str | os.PathLike
 
 # KITTI stores disparity * 256 in a uint16 PNG (devkit readme).
 KITTI_DISP_SCALE = 256.0
@@ -363,16 +363,13 @@ def read_middlebury_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def read_eth3d_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read an ETH3D two-view disparity PFM (``disp0GT.pfm``; inf = unknown, as Middlebury).
+    """Read an ETH3D two-view disparity PFM (``disp0GT.pfm``): the Middlebury format (inf =
+    unknown), read by :func:`read_middlebury_disparity`.
 
     Returns:
         (disp, valid): (H, W) float32 pixels (0 where invalid) and (H, W) bool.
     """
-    disp = read_pfm(path)
-    if disp.ndim != 2:
-        raise DataFormatError(f"read_eth3d_disparity: {path}: expected a grey 'Pf' PFM")
-    valid = np.isfinite(disp)
-    return np.where(valid, disp, np.float32(0)), valid
+    return read_middlebury_disparity(path)
 
 
 # ------------------------------------------------------------------------------------- by suffix

@@ -29,7 +29,6 @@ in :data:`CALIBRATION_FORMATS`, whose ``recognises`` looks at the file's first c
 from __future__ import annotations
 
 import math
-import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -38,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from .._types import PathLike
 from ..data.formats import DataFormatError, _existing
 from ..visualize import _check_disparity
 
@@ -52,7 +52,6 @@ __all__ = [
     "point_cloud_from_depth",
 ]
 
-PathLike = str | os.PathLike
 
 _MM_PER_M = 1000.0
 _UINT8_MAX = 255

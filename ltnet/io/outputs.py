@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._types import PathLike
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -60,8 +62,6 @@ __all__ = [
     "check_min_confidence",
     "write_outputs",
 ]
-
-PathLike = str | os.PathLike
 
 
 @dataclass(frozen=True)

@@ -25,18 +25,17 @@ Shape letters: H x W image size.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .._types import PathLike
 from ..data.formats import read_image
 
 __all__ = ["IMAGE_SUFFIXES", "ImagePair", "read_pair", "pair_folders", "find_pairs", "read_pair_list", "check_pairs"]
 
-PathLike = str | os.PathLike
 
 # Image files considered in folders (what cv2.imread decodes), compared in lower case.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")

@@ -9,7 +9,6 @@ video is MPEG-4 (``mp4v``) at the input's frame rate.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Iterator
@@ -19,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from .._types import PathLike
+
 __all__ = ["VideoResult", "video_frames", "predict_video"]
 
-PathLike = str | os.PathLike
 
 # The frame rate written when the input does not say one.
 FALLBACK_FPS = 10.0

@@ -133,7 +133,7 @@ def check_output_bytes(op: str, nbytes: int) -> None:
     raise OpMemoryLimitError(
         f"{op}: this call would allocate {nbytes} bytes ({_format(nbytes)}), more than the limit of "
         f"{limit} bytes ({_format(limit)}); use smaller inputs (fewer disparities, a smaller image or "
-        f"batch), or raise the limit with ltnet.ops._limits.set_memory_limit() or {ENV_VAR}"
+        f"batch), or raise the limit with ltnet.ops.set_memory_limit() or {ENV_VAR}"
     )
 
 
