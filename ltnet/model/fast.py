@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from . import checkpoint as _ckpt
 from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
-from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K
+from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K
 from .layers import BasicConv
 from .upsampling import NEIGHBOURS, context_upsample
 
@@ -123,7 +123,7 @@ class FastLTNet(nn.Module):
     loss_weights = FAST_LOSS_WEIGHTS
     loss_targets = FAST_LOSS_TARGETS
 
-    def __init__(self, max_disp: int = 192, reference_ops: bool = False) -> None:
+    def __init__(self, max_disp: int = DEFAULT_MAX_DISP, reference_ops: bool = False) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
             raise ValueError(f"FastLTNet: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp!r}")

@@ -20,7 +20,7 @@ import torch.nn as nn
 from . import checkpoint as _ckpt
 from .aggregation import HourglassFusion
 from .backbone import UP_CHANNELS, FeatureUp, LTNetFeature, make_image_stem
-from .constants import COST_SCALE, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K, WARP_ROUNDINGS
+from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K, WARP_ROUNDINGS
 from .cost_volume import (
     VOLUME_CHANNELS,
     geometry_target_volumes,
@@ -100,7 +100,9 @@ class LTNet(nn.Module):
         torch.Size([1, 1, 64, 128])
     """
 
-    def __init__(self, max_disp: int = 192, warp_rounding: str = "nearest", reference_ops: bool = False) -> None:
+    def __init__(
+        self, max_disp: int = DEFAULT_MAX_DISP, warp_rounding: str = "nearest", reference_ops: bool = False
+    ) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
             raise ValueError(f"LTNet: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp!r}")
@@ -321,7 +323,7 @@ class LTNet(nn.Module):
     def from_official(
         cls,
         state_dict_or_path: _ckpt.PathOrStateDict,
-        max_disp: int = 192,
+        max_disp: int = DEFAULT_MAX_DISP,
         warp_rounding: str = "floor",
         reference_ops: bool = False,
     ) -> LTNet:

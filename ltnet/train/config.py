@@ -35,7 +35,7 @@ from typing import Any
 
 import tomllib
 
-from ltnet.model.constants import DISP_MULTIPLE, MODELS, SIZE_MULTIPLE, WARP_ROUNDINGS
+from ltnet.model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, MODELS, SIZE_MULTIPLE, WARP_ROUNDINGS
 from ltnet.precision import PRECISION_CHOICES
 
 __all__ = [
@@ -158,7 +158,7 @@ class TrainConfig:
     occlusion_prob: float = 0.5
     jitter: bool = True
     synthetic_length: int | None = None
-    max_disp: int = 192
+    max_disp: int = DEFAULT_MAX_DISP
     model: str = "default"
     warp_rounding: str = "nearest"
     reference_ops: bool = False
@@ -374,7 +374,7 @@ class AdaptConfig:
     lr: float = 5e-5
     batch_size: int = 1
     crop: tuple[int, int] = (256, 512)
-    max_disp: int = 192
+    max_disp: int = DEFAULT_MAX_DISP
     held_out: float = 0.25
     val_every: int = 25
     patience: int = 4

@@ -34,6 +34,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ltnet.model.constants import DEFAULT_MAX_DISP
+
 from .config import DistillConfig, TrainConfig
 
 __all__ = [
@@ -240,7 +242,7 @@ def sgbm_disparity(
 
 
 def make_teacher(
-    spec: str, max_disp: int = 192, device: str = "auto"
+    spec: str, max_disp: int = DEFAULT_MAX_DISP, device: str = "auto"
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """A teacher from its command-line spelling.
 

@@ -25,7 +25,7 @@ import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from ltnet.metrics import TABLE_COLUMNS, MetricAccumulator, mean_metrics
-from ltnet.model.constants import pad_to_network
+from ltnet.model.constants import DEFAULT_MAX_DISP, pad_to_network
 
 from .config import CROSS_VALIDATION_FOLDS, CROSS_VALIDATION_SEED
 
@@ -225,7 +225,7 @@ def evaluate(
     data_root: str | None = None,
     list_file: str | None = None,
     dataset_args: Mapping[str, Any] | None = None,
-    max_disp: int = 192,
+    max_disp: int = DEFAULT_MAX_DISP,
     device: str = "auto",
     **kwargs: Any,
 ) -> EvaluationResult:
