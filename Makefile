@@ -65,3 +65,10 @@ test-asan:
 .PHONY: test-abi
 test-abi: install
 	PYTHON=$(PYTHON) BUILD_VENV=$(VENV) tools/test_abi.sh
+
+# The tests whose result depends on the instruction set, under each level this CPU can emulate
+# (oneDNN's ONEDNN_MAX_CPU_ISA with ATen's ATEN_CPU_CAPABILITY; ISA_LEVELS="..." to choose them);
+# the report is build/isa/report.txt, one line per level. See tools/test_isa.sh.
+.PHONY: test-isa
+test-isa: install
+	BUILD_VENV=$(VENV) tools/test_isa.sh
