@@ -8,8 +8,9 @@ import platform
 import statistics
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -30,13 +31,10 @@ def measure(fn: Callable[[], object], *, min_time: float = 0.4, min_reps: int = 
 
 
 def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    """The CPU's name: /proc/cpuinfo's "model name" on x86, the core named by its numbers on ARM."""
+    from ltnet.precision import read_cpuinfo
+
+    return read_cpuinfo()[0] or platform.processor() or platform.machine() or "unknown"
 
 
 def git_commit() -> str:
@@ -62,6 +60,52 @@ def machine_info() -> dict:
         "python": platform.python_version(),
         "commit": git_commit(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def machine_record(threads: int | Sequence[int] | None = None) -> dict[str, Any]:
+    """What a measurement ran on, for every bench JSON (its ``"machine_record"``): which kernels
+    ran, not only which machine.
+
+    Args:
+        threads: the torch thread count(s) of the measurement. Default: torch's current one.
+
+    Returns:
+        ``cpu_model``, ``arch`` (platform.machine()), ``isa_flags`` ({flag: present} for the
+        flags that pick oneDNN's and ATen's kernels, x86's and ARM's: ltnet.info.CPU_FLAGS),
+        ``onednn_max_cpu_isa`` (the cap in force, ltnet.precision.onednn_isa_cap(); None: no
+        cap) with ``onednn_isa_env`` (the variables as set), ``aten_cpu_capability`` (ATen's
+        kernels' level, which ATEN_CPU_CAPABILITY sets), ``bf16_hardware`` (what runs bf16
+        natively under that cap, or None), ``bf16_inference`` (whether bf16 runs at all),
+        ``auto_precision`` (what precision "auto" picks here), ``torch``, ``threads``,
+        ``logical_cpus``.
+    """
+    from ltnet.info import CPU_FLAGS
+    from ltnet.precision import (
+        ONEDNN_ISA_ENV,
+        bf16_hardware,
+        bf16_inference_supported,
+        onednn_isa_cap,
+        read_cpuinfo,
+        resolve_precision,
+    )
+
+    model, flags = read_cpuinfo()
+    if threads is None:
+        threads = torch.get_num_threads()
+    return {
+        "cpu_model": model or platform.processor() or platform.machine() or "unknown",
+        "arch": platform.machine(),
+        "isa_flags": {flag: flag in flags for flag in CPU_FLAGS},
+        "onednn_max_cpu_isa": onednn_isa_cap(),
+        "onednn_isa_env": {name: os.environ[name] for name in ONEDNN_ISA_ENV if name in os.environ},
+        "aten_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "bf16_hardware": bf16_hardware(),
+        "bf16_inference": bf16_inference_supported(),
+        "auto_precision": resolve_precision("auto")[0],
+        "torch": torch.__version__,
+        "threads": threads if isinstance(threads, int) else list(threads),
+        "logical_cpus": os.cpu_count(),
     }
 
 

@@ -20,7 +20,7 @@ import time
 from ltnet.inference import StereoMatcher
 from ltnet.precision import bf16_inference_supported
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 from .validation import PAIR_NAMES, load_pairs, score, sgbm_reference
 
 
@@ -80,7 +80,15 @@ def main(argv: list[str] | None = None) -> None:
             ("seconds", "time s", ".2f"),
         ],
     )
-    write_json(args.json, {"machine": machine_info(), "weights": args.weights, "rows": rows})
+    write_json(
+        args.json,
+        {
+            "machine": machine_info(),
+            "machine_record": machine_record(args.threads),
+            "weights": args.weights,
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ from ltnet.precision import autocast_precision
 from ltnet.train.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
 from ltnet.train.distill import sgbm_disparity
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 from .validation import fill_from_background
 
 SHARED = Path(os.environ.get("LTNET_SHARED", Path(__file__).resolve().parents[2] / "shared"))
@@ -292,6 +292,7 @@ def main(argv: list[str] | None = None) -> None:
     pairs = [Pair(name) for name in args.pairs.split(",")]
     info = {
         "machine": machine_info(),
+        "machine_record": machine_record(args.threads),
         "threads": args.threads,
         "weights": args.weights or "default",
         "max_disp": args.max_disp,

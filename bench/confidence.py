@@ -22,7 +22,7 @@ import torch
 from ltnet.confidence import CUES, confidence_from_views
 from ltnet.inference import StereoMatcher, _fill_network_input, _prepare_image
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 from .validation import load_pairs
 
 KEPT_FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> None:
         args.json,
         {
             "machine": machine_info(),
+            "machine_record": machine_record(args.threads),
             "weights": args.weights,
             "precision": matcher.precision,
             "kept_fractions": KEPT_FRACTIONS,

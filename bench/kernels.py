@@ -20,7 +20,7 @@ import torch
 import ltnet.ops as ops
 from ltnet.ops import reference
 
-from ._timing import machine_info, measure, print_table, write_json
+from ._timing import machine_info, machine_record, measure, print_table, write_json
 
 SHAPES = {
     # name: (B, H, W, D) at feature resolution (1/4 of the image)
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
             ("meets_goal", "met", ""),
         ],
     )
-    write_json(args.json, {"machine": info, "rows": rows})
+    write_json(args.json, {"machine": info, "machine_record": machine_record(threads), "rows": rows})
 
 
 if __name__ == "__main__":

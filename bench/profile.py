@@ -32,7 +32,7 @@ import torch
 from ltnet.model import LTNet
 from ltnet.model.optimize import optimize_for_inference
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 
 OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
 OTHER, TOTAL = "other", "total"
@@ -200,6 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         args.json,
         {
             "machine": info,
+            "machine_record": machine_record(args.threads),
             "size": [height, width],
             "max_disp": args.max_disp,
             "repeats": args.repeats,

@@ -25,7 +25,7 @@ from ltnet.model import LTNet
 from ltnet.model.optimize import optimize_for_inference
 from ltnet.model.refinement import REFINE_DILATIONS, REFINE_LEAKY_SLOPE
 
-from ._timing import machine_info, measure, print_table, write_json
+from ._timing import machine_info, machine_record, measure, print_table, write_json
 
 CHANNELS = 32
 
@@ -108,7 +108,16 @@ def main(argv: list[str] | None = None) -> None:
     rows.append({"part": "optimised refinement module (all of it)", "ms": module_ms(height, width)})
     columns = [("part", "part", ""), ("ms", "ms", ".2f"), ("GB/s", "GB/s", ".1f"), ("GFLOP/s", "GFLOP/s", ".0f")]
     print_table(rows, columns)
-    write_json(args.json, {"machine": info, "size": [height, width], "threads": args.threads, "rows": rows})
+    write_json(
+        args.json,
+        {
+            "machine": info,
+            "machine_record": machine_record(args.threads),
+            "size": [height, width],
+            "threads": args.threads,
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

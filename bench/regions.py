@@ -31,7 +31,7 @@ import numpy as np
 
 from ltnet.inference import StereoMatcher
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 from .validation import PAIR_NAMES, ValidationPair, load_pairs, sgbm_reference
 
 REGIONS = ("occluded", "disparity edges", "low texture", "rest")
@@ -129,7 +129,16 @@ def main(argv: list[str] | None = None) -> None:
             ("sgbm_points", "SGBM", ".2f"),
         ],
     )
-    write_json(args.json, {"machine": machine_info(), "weights": args.weights, "scale": args.scale, "rows": rows})
+    write_json(
+        args.json,
+        {
+            "machine": machine_info(),
+            "machine_record": machine_record(args.threads),
+            "weights": args.weights,
+            "scale": args.scale,
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

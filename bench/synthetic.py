@@ -26,7 +26,7 @@ from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
 from ltnet.train.config import parse_key_value
 from ltnet.visualize import colorize_disparity
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 
 
 def shift_detail(pair: dict, shift: float = 1.0) -> tuple[float, float]:
@@ -136,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
         args.json,
         {
             "machine": machine_info(),
+            "machine_record": machine_record(),
             "size": args.size,
             "max_disp": args.max_disp,
             "pairs": args.pairs,

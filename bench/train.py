@@ -40,7 +40,7 @@ from ltnet.train.config import make_config
 from ltnet.train.objectives import SupervisedObjective
 from ltnet.train.trainer import Trainer
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 
 SIZES = {"2x256x512": (2, 256, 512), "2x192x384": (2, 192, 384)}
 MAX_DISP = 192
@@ -300,7 +300,16 @@ def main(argv: list[str] | None = None) -> None:
     )
     print()
     print_profiles(rows)
-    write_json(args.json, {"machine": info, "threads": args.threads, "max_disp": MAX_DISP, "rows": rows})
+    write_json(
+        args.json,
+        {
+            "machine": info,
+            "machine_record": machine_record(args.threads),
+            "threads": args.threads,
+            "max_disp": MAX_DISP,
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":
