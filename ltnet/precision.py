@@ -25,6 +25,7 @@ __all__ = [
     "autocast_precision",
     "bf16_hardware",
     "bf16_inference_supported",
+    "bf16_refusal",
     "onednn_isa_cap",
     "parse_cpuinfo",
     "read_cpuinfo",
@@ -221,8 +222,9 @@ def bf16_inference_supported() -> bool:
     return supported
 
 
-def _bf16_refusal() -> str:
-    """Why bf16 inference is refused: the cap where it keeps oneDNN below AVX512_CORE, else the CPU."""
+def bf16_refusal() -> str:
+    """Why bf16 inference is refused (:func:`bf16_inference_supported` False): the oneDNN cap
+    where it keeps oneDNN below AVX512_CORE (:data:`BF16_CAPPED`), else the CPU (:data:`BF16_UNSUPPORTED`)."""
     capped = onednn_isa_cap() is not None and not _cap_allows("avx512_core")
     return BF16_CAPPED.format(cap=_cap_note()) if capped else BF16_UNSUPPORTED
 
@@ -238,7 +240,7 @@ def resolve_precision(precision: str) -> tuple[str, str]:
     if precision not in PRECISION_CHOICES:
         raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
     if precision == "bf16" and not bf16_inference_supported():
-        raise ValueError(_bf16_refusal())
+        raise ValueError(bf16_refusal())
     if precision != "auto":
         return precision, "asked for"
     feature = bf16_hardware()

@@ -439,10 +439,10 @@ def optimize_for_inference(
     if precision not in PRECISIONS:
         raise ValueError(f"optimize_for_inference: precision must be one of {PRECISIONS}, got {precision!r}")
     if precision == "bf16":
-        from ltnet.precision import BF16_UNSUPPORTED, bf16_inference_supported
+        from ltnet.precision import bf16_inference_supported, bf16_refusal
 
         if not bf16_inference_supported():
-            raise ValueError(f"optimize_for_inference: {BF16_UNSUPPORTED}")
+            raise ValueError(f"optimize_for_inference: {bf16_refusal()}")
     optimized = copy.deepcopy(model).eval()
     optimized.requires_grad_(False)
     with torch.no_grad():
