@@ -5,10 +5,12 @@ Disparity is in pixels of the left view: the left pixel (y, x) sees the point th
 image shows at (y, x - d). Image files in, output files out: :func:`ltnet.predict.predict_folder`.
 
 Example:
-    >>> import numpy as np
-    >>> from ltnet.inference import StereoMatcher
-    >>> matcher = StereoMatcher("ltnet_sceneflow.pt", max_disp=192, threads=4)  # doctest: +SKIP
-    >>> disp = matcher.compute(left_rgb_uint8, right_rgb_uint8)  # (H, W) float32, pixels
+    >>> import ltnet
+    >>> left, right, _ = ltnet.load_demo_pair()  # Motorcycle: (500, 741, 3) uint8 RGB
+    >>> matcher = ltnet.StereoMatcher(model="fast", max_disp=192, threads=2)
+    >>> disp = matcher.compute(left, right)      # (H, W) float32, pixels of the left view
+    >>> disp.shape, disp.dtype
+    ((500, 741), dtype('float32'))
 """
 
 from __future__ import annotations
@@ -215,9 +217,13 @@ class StereoMatcher:
         ValueError / TypeError: an argument is invalid (the message names it).
 
     Example:
-        >>> matcher = StereoMatcher(max_disp=64)  # doctest: +SKIP
-        >>> matcher.warmup(480, 640)              # doctest: +SKIP
-        >>> disp = matcher.compute(left, right)   # left, right: (H, W, 3) uint8 RGB
+        >>> from ltnet.io.demo import load_demo_pair
+        >>> left, right, _ = load_demo_pair()
+        >>> matcher = StereoMatcher(model="fast", max_disp=192)
+        >>> matcher.warmup(*left.shape[:2])       # build and run once for this size
+        >>> disp, confidence = matcher.compute(left, right, return_confidence=True)
+        >>> bool(0 <= disp.min() and disp.max() <= 192 and 0 <= confidence.min() <= confidence.max() <= 1)
+        True
     """
 
     def __init__(

@@ -26,15 +26,16 @@ definition of ``Sequential.forward``. A BatchNorm that forward does not apply (`
 
 Shape letters: B batch, C channels, D disparity bins, H x W map.
 
-Example:
+Example (bf16: ``precision="bf16"``, then run under ``torch.autocast("cpu", dtype=torch.bfloat16)``;
+refused with a ValueError where oneDNN cannot run bf16 convolutions):
     >>> from ltnet.model import LTNet
     >>> model = LTNet(max_disp=64).eval()
     >>> fast = optimize_for_inference(model)          # fp32, folded, channels-last
+    >>> left, right = torch.randn(2, 1, 3, 64, 128).unbind(0)
     >>> with torch.inference_mode():
-    ...     disp = fast(left, right)                   # doctest: +SKIP
-    >>> fast_bf16 = optimize_for_inference(model, precision="bf16")
-    >>> with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-    ...     disp = fast_bf16(left, right)              # doctest: +SKIP
+    ...     difference = (fast(left, right) - model(left, right)).abs().max()
+    >>> bool(difference < 1e-2)                       # the same disparities up to float rounding
+    True
 """
 
 from __future__ import annotations
