@@ -535,6 +535,8 @@ def run_info(args: argparse.Namespace) -> int:
         "built_with_torch": "built with torch",
         "native_kernels": "native kernels",
         "default_weights": "default weights",
+        "default_model": "default model",
+        "fast_model": "fast model",
         "threads": "torch threads",
         "cpu": "cpu",
         "cpu_capability": "cpu capability",

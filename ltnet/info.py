@@ -6,10 +6,10 @@ import platform
 
 import torch
 
-from .model.loading import default_weights_available
+from .model.loading import default_weights_available, packaged_metadata
 from .precision import onednn_isa_cap, read_cpuinfo, resolve_precision
 
-__all__ = ["runtime_info"]
+__all__ = ["model_summary", "runtime_info"]
 
 # The public ops whose native kernels `runtime_info` reports.
 _NATIVE_OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
@@ -46,12 +46,29 @@ def _cpuinfo() -> tuple[str, list[str]]:
     return model, [flag for flag in CPU_FLAGS if flag in present]
 
 
+def model_summary(model: str) -> str:
+    """What the packaged weights of ``model`` ("default" or "fast") were measured to give and cost,
+    from their release record (the checkpoint's metadata), or that none are shipped."""
+    meta = packaged_metadata(model)
+    if meta is None:
+        return "not shipped (random init)"
+    parts = ["shipped" + (" (preliminary)" if meta.get("preliminary") else "")]
+    if "validation_score" in meta:
+        parts.append(f"validation score {meta['validation_score']} (error against StereoSGBM's, below 1 beats it)")
+    if "motorcycle_epe" in meta:
+        parts.append(f"Motorcycle EPE {meta['motorcycle_epe']} px (SGBM {meta.get('sgbm_motorcycle_epe', '?')})")
+    if "speed" in meta:
+        parts.append(str(meta["speed"]))
+    return "; ".join(parts)
+
+
 def runtime_info() -> dict[str, str]:
     """What decides speed and correctness here: versions, kernels, weights, threads, CPU.
 
     Returns:
         dict of printable values: ``ltnet``, ``torch``, ``built_with_torch``, ``native_kernels``,
-        ``default_weights``, ``threads``, ``cpu``, ``cpu_capability`` (ATen's kernels' level, and
+        ``default_weights``, ``default_model``, ``fast_model`` (:func:`model_summary`),
+        ``threads``, ``cpu``, ``cpu_capability`` (ATen's kernels' level, and
         oneDNN's cap where one is set), ``onednn_isa`` (that cap, or "no cap"), ``cpu_flags``,
         ``auto_precision`` (what ``precision="auto"`` runs here, and why).
     """
@@ -75,6 +92,8 @@ def runtime_info() -> dict[str, str]:
         "built_with_torch": str(_extension.BUILT_WITH_TORCH),
         "native_kernels": kernels,
         "default_weights": "shipped" if default_weights_available() else "not shipped (random init)",
+        "default_model": model_summary("default"),
+        "fast_model": model_summary("fast"),
         "threads": str(torch.get_num_threads()),
         "cpu": cpu_model or platform.processor() or platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability() + (f", oneDNN capped at {cap}" if cap else ""),

@@ -22,6 +22,7 @@ from .ltnet import LTNet
 __all__ = [
     "WeightsLike",
     "checkpoint_model",
+    "packaged_metadata",
     "NoDefaultWeightsWarning",
     "PreliminaryWeightsWarning",
     "default_weights_available",
@@ -66,6 +67,15 @@ def default_weights_available(model: str = "default") -> bool:
     if model not in MODELS:
         raise ValueError(f"default_weights_available: model must be one of {MODELS}, got {model!r}")
     return _default_weights(model).is_file()
+
+
+def packaged_metadata(model: str = "default") -> dict[str, Any] | None:
+    """The release record (checkpoint metadata) of the packaged weights of ``model``, or None
+    when none are shipped."""
+    if not default_weights_available(model):
+        return None
+    with importlib.resources.as_file(_default_weights(model)) as path:
+        return ckpt.read_checkpoint(ckpt.load_file(path, "packaged_metadata"))[1]
 
 
 def checkpoint_model(metadata: Mapping[str, Any]) -> str:
