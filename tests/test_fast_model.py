@@ -12,7 +12,9 @@ import torch
 from ltnet.inference import StereoMatcher
 from ltnet.model import LTNet, load_model
 from ltnet.model.backbone import MobileNetV2Backbone
-from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet
+from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet, StackedInputConv
+from ltnet.model.layers import BasicConv
+from ltnet.model.optimize import optimize_for_inference
 from ltnet.model.loading import load_weights_into
 from ltnet.train.losses import LTNetLoss
 from ltnet.train.objectives import SupervisedObjective
@@ -50,6 +52,31 @@ def test_backbone_blocks_give_the_first_levels_of_the_whole_backbone():
     torch.testing.assert_close(ours[2], x8)
     with pytest.raises(ValueError, match="blocks must be in"):
         MobileNetV2Backbone(blocks=0)
+
+
+@pytest.mark.parametrize("mode", ["train", "eval", "folded"])
+def test_stacked_input_conv_is_a_1x1_basic_conv_over_the_concatenation(mode):
+    torch.manual_seed(0)
+    stacked = StackedInputConv(7, 5)
+    plain = BasicConv(7, 5, 1)
+    with torch.no_grad():
+        stacked.bn.running_mean.uniform_(-1, 1)
+        stacked.bn.running_var.uniform_(0.5, 2)
+        stacked.bn.weight.uniform_(0.5, 2)
+    plain.load_state_dict(stacked.state_dict())
+    channels_first = torch.randn(2, 3, 4, 6)
+    channels_last = torch.randn(2, 4, 4, 6).contiguous(memory_format=torch.channels_last)
+    stacked.train(mode == "train")
+    plain.train(mode == "train")
+    if mode == "folded":
+        stacked, plain = optimize_for_inference(stacked), optimize_for_inference(plain)
+    with torch.no_grad():
+        ours = stacked(channels_first, channels_last)
+        theirs = plain(torch.cat((channels_first, channels_last), dim=1))
+    torch.testing.assert_close(ours, theirs, atol=1e-5, rtol=1e-5)
+    assert ours.is_contiguous(memory_format=torch.channels_last)
+    with pytest.raises(ValueError, match="6 channels, expected 7"):
+        stacked(channels_first, channels_first)
 
 
 def test_native_operators_match_the_reference_ones(trained_like):

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from . import checkpoint as _ckpt
 from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
 from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K
-from .layers import BasicConv
+from .layers import BasicConv, leaky_relu
 from .upsampling import NEIGHBOURS, context_upsample
 
 __all__ = ["FastLTNet", "FAST_MODEL", "FAST_OUTPUT_NAMES", "FAST_LOSS_WEIGHTS", "FAST_LOSS_TARGETS"]
@@ -59,6 +59,52 @@ def _conv(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1)
     return BasicConv(in_channels, out_channels, kernel, stride, kernel // 2)
 
 
+class StackedInputConv(nn.Module):
+    """A 1x1 BasicConv (conv, BN, LeakyReLU) over the channel concatenation of several inputs,
+    computed as one matrix product per input without building the concatenation.
+
+    The cost volume arrives channels-first from the operators and the features channels-last
+    from oneDNN: concatenating them and handing the result to a convolution made two copies of
+    the widest tensor of the network (272 channels at 1/4), 26 of the 86 ms of a 320x640 forward
+    on a 2-core AVX2 EPYC. Each input is read here in its own layout (a transposed operand costs
+    BLAS nothing) and the output is written channels-last. Same parameters as a BasicConv, so
+    ``optimize_for_inference`` folds the BatchNorm into ``conv`` as usual.
+
+    Args:
+        in_channels: the channels of all inputs together.
+        out_channels: C_out.
+    """
+
+    conv_bn_pairs = (("conv", "bn"),)
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, 1, bias=False)
+        self.bn = nn.BatchNorm2d(out_channels)
+
+    def forward(self, *parts: torch.Tensor) -> torch.Tensor:
+        """(B, C_i, h, w) each, channels summing to ``in_channels`` -> (B, C_out, h, w) channels-last."""
+        B, _, h, w = parts[0].shape
+        weight = self.conv.weight.reshape(self.conv.out_channels, self.conv.in_channels)
+        out = None
+        start = 0
+        for part in parts:
+            channels = part.shape[1]
+            if part.is_contiguous(memory_format=torch.channels_last) and not part.is_contiguous():
+                rows = part.permute(0, 2, 3, 1).reshape(B, h * w, channels)  # (B, hw, C) as stored
+            else:
+                rows = part.reshape(B, channels, h * w).transpose(1, 2)  # a transposed view
+            term = torch.matmul(rows, weight[:, start : start + channels].t().to(rows.dtype))
+            out = term if out is None else out + term
+            start += channels
+        if start != self.conv.in_channels:
+            raise ValueError(f"StackedInputConv: the inputs have {start} channels, expected {self.conv.in_channels}")
+        if self.conv.bias is not None:  # the folded BatchNorm
+            out = out + self.conv.bias.to(out.dtype)
+        out = out.reshape(B, h, w, -1).permute(0, 3, 1, 2)  # channels-last (B, C_out, h, w)
+        return leaky_relu(self.bn(out))
+
+
 class VolumeHourglass(nn.Module):
     """2-D hourglass over a cost volume whose disparities are channels: 1/4 -> 1/8 -> 1/16 and back,
     skip connections added, then a 3x3 convolution to D cost channels (higher = more likely).
@@ -71,7 +117,7 @@ class VolumeHourglass(nn.Module):
     def __init__(self, in_channels: int, num_bins: int) -> None:
         super().__init__()
         c4, c8, c16 = HOURGLASS_CHANNELS
-        self.stem = nn.Sequential(_conv(in_channels, c4, 1), _conv(c4, c4))
+        self.stem = nn.Sequential(StackedInputConv(in_channels, c4), _conv(c4, c4))
         self.down8 = nn.Sequential(_conv(c4, c8, stride=2), _conv(c8, c8))
         self.down16 = nn.Sequential(_conv(c8, c16, stride=2), _conv(c16, c16))
         self.up8 = _conv(c16, c8, 1)
@@ -80,9 +126,9 @@ class VolumeHourglass(nn.Module):
         self.fuse4 = _conv(c4, c4)
         self.cost = nn.Conv2d(c4, num_bins, 3, 1, 1)
 
-    def forward(self, volume: torch.Tensor) -> torch.Tensor:
-        """(B, C_in, h, w) -> (B, D, h, w)."""
-        x4 = self.stem(volume)
+    def forward(self, *volume: torch.Tensor) -> torch.Tensor:
+        """The parts of the stacked volume, (B, C_i, h, w) each, C_in in all -> (B, D, h, w)."""
+        x4 = self.stem[1](self.stem[0](*volume))
         x8 = self.down8(x4)
         x16 = self.down16(x8)
         # 1x1 convolutions at the coarse level, then bilinear upsampling: a quarter of the
@@ -140,7 +186,7 @@ class FastLTNet(nn.Module):
         # Upsampling weights: 1/4 feature + 1/2 map (unshuffled by 2) + image (unshuffled by 4) +
         # the 1/4 disparity -> 9 weights for each of the 4x4 full-resolution pixels.
         guide_in = FEATURE_CHANNELS_4 + 4 * c2 + COST_SCALE * COST_SCALE * 3 + 1
-        self.guide = nn.Sequential(_conv(guide_in, GUIDE_CHANNELS, 1), _conv(GUIDE_CHANNELS, GUIDE_CHANNELS))
+        self.guide = nn.Sequential(StackedInputConv(guide_in, GUIDE_CHANNELS), _conv(GUIDE_CHANNELS, GUIDE_CHANNELS))
         self.upsample_weights = nn.Conv2d(GUIDE_CHANNELS, NEIGHBOURS * COST_SCALE * COST_SCALE, 1)
 
     # -- configuration -------------------------------------------------------------------------
@@ -189,8 +235,7 @@ class FastLTNet(nn.Module):
         # its 3-D stem, which would cost more than the whole 2-D hourglass.
         attention = corr.expand(B, TARGET_CHANNELS, D, h, w)
         volume = self.ops.geometry_target_volume(attention, target, side)
-        stacked = torch.cat((corr.reshape(B, D, h, w), volume.reshape(B, TARGET_CHANNELS * D, h, w), feature), dim=1)
-        return self.hourglass(stacked)
+        return self.hourglass(corr.reshape(B, D, h, w), volume.reshape(B, TARGET_CHANNELS * D, h, w), feature)
 
     def _regress(self, cost: torch.Tensor) -> torch.Tensor:
         # In float32: bfloat16 would round a disparity of 40 bins to a quarter bin.
@@ -198,16 +243,13 @@ class FastLTNet(nn.Module):
 
     def _upsample(self, disp_low: torch.Tensor, feature: torch.Tensor, x2: torch.Tensor, image: torch.Tensor):
         """1/4 disparity (bins) -> full-resolution disparity (pixels), weights from the guides."""
-        guide = torch.cat(
-            (
-                feature,
-                F.pixel_unshuffle(x2, 2),
-                F.pixel_unshuffle(image, COST_SCALE),
-                disp_low.to(feature.dtype) / self.num_bins,
-            ),
-            dim=1,
+        guide = self.guide[0](
+            feature,
+            F.pixel_unshuffle(x2, 2),
+            F.pixel_unshuffle(image, COST_SCALE),
+            disp_low.to(feature.dtype) / self.num_bins,
         )
-        logits = F.pixel_shuffle(self.upsample_weights(self.guide(guide)), COST_SCALE)  # (B, 9, H, W)
+        logits = F.pixel_shuffle(self.upsample_weights(self.guide[1](guide)), COST_SCALE)  # (B, 9, H, W)
         weights = torch.softmax(logits.float(), dim=1)
         return context_upsample(disp_low, weights) * COST_SCALE
 
