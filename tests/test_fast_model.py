@@ -14,8 +14,8 @@ from ltnet.model import LTNet, load_model
 from ltnet.model.backbone import MobileNetV2Backbone
 from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet, StackedInputConv
 from ltnet.model.layers import BasicConv
-from ltnet.model.optimize import optimize_for_inference
 from ltnet.model.loading import load_weights_into
+from ltnet.model.optimize import optimize_for_inference
 from ltnet.train.losses import LTNetLoss
 from ltnet.train.objectives import SupervisedObjective
 
