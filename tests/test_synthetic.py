@@ -8,8 +8,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from ltnet.data import scenes
-from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo, SyntheticStereoDataset
+from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo, SyntheticStereoDataset, scenes
 from ltnet.data.transforms import train_transform
 from ltnet.ops import forward_warp
 
@@ -177,7 +176,7 @@ class TestDataset:
 
 
 # ----------------------------------------------------------------------------- generator v2
-# scene="v2" (ltnet.data.scenes): each element is rendered and both views are checked against
+# scene="v2" (ltnet.data.synthetic.scenes): each element is rendered and both views are checked against
 # each other with the ground truth, as above.
 
 V2_SEEDS = (0, 1, 2)
