@@ -30,7 +30,8 @@ modify a sample in place.
 Modules: :mod:`~ltnet.data.formats` (PFM, KITTI, USVInland, Spring, Middlebury readers and
 writers), :mod:`~ltnet.data.datasets` (SceneFlow, USVInland, Spring, KITTI, Middlebury2014,
 ETH3D, ListFileDataset, build_dataset), :mod:`~ltnet.data.transforms`,
-:mod:`~ltnet.data.synthetic`. Calibration files (``calib.txt``) are read by
+:mod:`~ltnet.data.synthetic` (a package: both synthetic generators, v2's ray-cast scenes in
+:mod:`~ltnet.data.synthetic.scenes`). Calibration files (``calib.txt``) are read by
 :mod:`ltnet.io.calibration`.
 """
 
