@@ -162,7 +162,7 @@ def test_starts_from_an_ltnet_checkpoint_with_the_shared_backbone(tmp_path):
     for key, value in student.feature.state_dict().items():
         torch.testing.assert_close(value, teacher.feature.state_dict()[key])
     torch.testing.assert_close(student.decode.conv.weight, decode_before)
-    with pytest.raises(ValueError, match="cannot|not an LTNet checkpoint"):
+    with pytest.raises(ValueError, match="not a checkpoint the fast network can start from"):
         load_weights_into(student, {"state_dict": {"x": torch.zeros(1)}, "metadata": {}}, "--init-weights")
     with pytest.raises(ValueError, match="holds the 'default' model"):
         load_model(path, max_disp=64, model="fast")
@@ -203,3 +203,25 @@ def test_packaged_fast_model_is_chosen_by_name():
         matcher = StereoMatcher(model="fast", max_disp=64)
     assert isinstance(matcher.model, FastLTNet)
     assert matcher.model_name == "fast"
+
+
+def test_plain_features_variant_runs_saves_and_warm_starts_from_the_mobilenet_one(tmp_path, trained_like):
+    torch.manual_seed(3)
+    plain = FastLTNet(max_disp=64, features="plain").eval()
+    left, right = _pair()
+    with torch.no_grad():
+        assert plain(left, right).shape == (1, 1, 64, 128)
+    path = tmp_path / "plain.pt"
+    plain.save(path)
+    loaded = load_model(path, max_disp=64)
+    assert loaded.features == "plain"
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(left, right), plain(left, right))
+    # From the mobilenet variant: everything after the features is shared, the features are not.
+    source = tmp_path / "mobilenet.pt"
+    trained_like.save(source)
+    load_weights_into(plain, source, "--init-weights")
+    torch.testing.assert_close(plain.hourglass.cost.weight, trained_like.hourglass.cost.weight)
+    assert not torch.equal(plain.feature.level2.conv.weight[:, :3], trained_like.feature.conv_stem.weight[:16])
+    with pytest.raises(ValueError, match="features must be one of"):
+        FastLTNet(max_disp=64, features="resnet")

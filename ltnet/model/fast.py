@@ -32,12 +32,26 @@ from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPL
 from .layers import BasicConv, leaky_relu
 from .upsampling import NEIGHBOURS, context_upsample
 
-__all__ = ["FastLTNet", "FAST_MODEL", "FAST_OUTPUT_NAMES", "FAST_LOSS_WEIGHTS", "FAST_LOSS_TARGETS"]
+__all__ = [
+    "FastLTNet",
+    "PlainFeatures",
+    "StackedInputConv",
+    "FEATURES",
+    "FAST_MODEL",
+    "FAST_OUTPUT_NAMES",
+    "FAST_LOSS_WEIGHTS",
+    "FAST_LOSS_TARGETS",
+]
 
 # The name a checkpoint's metadata gives this network ("model": "fast").
 FAST_MODEL = "fast"
-# MobileNetV2 blocks kept: block0 (1/2, 16 ch), block1 (1/4, 24), block2 (1/8, 32).
+# The feature extractors: "mobilenet", MobileNetV2 blocks 0-2 (1/2 16 ch, 1/4 24, 1/8 32; the
+# default model's layout, so its weights are the start), decoded by a 3x3 convolution; "plain",
+# five 3x3 convolutions (1/2 16 ch, 1/4 32, 1/8 48), decoded by a 1x1 one: 2.3x less time for
+# the whole network at 320x640 on a 2-core AVX2 EPYC (docs/realtime.md), trained from scratch.
+FEATURES = ("mobilenet", "plain")
 BACKBONE_BLOCKS = 3
+PLAIN_CHANNELS = (16, 32, 48)
 FEATURE_CHANNELS_4 = 32  # the decoded 1/4 feature
 MATCH_CHANNELS = 32  # the matching descriptor fed to the correlation
 TARGET_CHANNELS = 4  # GTV channels: target features per disparity
@@ -105,6 +119,24 @@ class StackedInputConv(nn.Module):
         return leaky_relu(self.bn(out))
 
 
+class PlainFeatures(nn.Module):
+    """Five 3x3 BasicConvs: 3 -> 16 at 1/2, 32 at 1/4 (two), 48 at 1/8 (two); :meth:`levels` gives
+    the three maps like :meth:`MobileNetV2Backbone.levels` does."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        c2, c4, c8 = PLAIN_CHANNELS
+        self.level2 = _conv(3, c2, stride=2)
+        self.level4 = nn.Sequential(_conv(c2, c4, stride=2), _conv(c4, c4))
+        self.level8 = nn.Sequential(_conv(c4, c8, stride=2), _conv(c8, c8))
+
+    def levels(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """(B, 3, H, W) -> [(B, 16, H/2, W/2), (B, 32, H/4, W/4), (B, 48, H/8, W/8)]."""
+        x2 = self.level2(image)
+        x4 = self.level4(x2)
+        return [x2, x4, self.level8(x4)]
+
+
 class VolumeHourglass(nn.Module):
     """2-D hourglass over a cost volume whose disparities are channels: 1/4 -> 1/8 -> 1/16 and back,
     skip connections added, then a 3x3 convolution to D cost channels (higher = more likely).
@@ -150,6 +182,8 @@ class FastLTNet(nn.Module):
             and :func:`ltnet.model.loading.load_model` runs it there and clips). Default: 192.
         reference_ops: call the plain-torch operators (``ltnet.ops.reference``) instead of the
             native kernels. Default: False.
+        features: the feature extractor, one of :data:`FEATURES`: "mobilenet" (the shipped
+            weights) or "plain" (faster, docs/realtime.md). Default: "mobilenet".
 
     Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
     1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
@@ -169,16 +203,26 @@ class FastLTNet(nn.Module):
     loss_weights = FAST_LOSS_WEIGHTS
     loss_targets = FAST_LOSS_TARGETS
 
-    def __init__(self, max_disp: int = DEFAULT_MAX_DISP, reference_ops: bool = False) -> None:
+    def __init__(
+        self, max_disp: int = DEFAULT_MAX_DISP, reference_ops: bool = False, features: str = FEATURES[0]
+    ) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
             raise ValueError(f"FastLTNet: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp!r}")
+        if features not in FEATURES:
+            raise ValueError(f"FastLTNet: features must be one of {FEATURES}, got {features!r}")
         self.max_disp = max_disp
+        self.features = features
         self.reference_ops = reference_ops
-        c2, c4, c8 = FEATURE_CHANNELS[:BACKBONE_BLOCKS]
-        # Named as in LTNet, so the default model's backbone weights load into it.
-        self.feature = MobileNetV2Backbone(blocks=BACKBONE_BLOCKS)
-        self.decode = _conv(c4 + c8, FEATURE_CHANNELS_4)
+        if features == "mobilenet":
+            c2, c4, c8 = FEATURE_CHANNELS[:BACKBONE_BLOCKS]
+            # Named as in LTNet, so the default model's backbone weights load into it.
+            self.feature = MobileNetV2Backbone(blocks=BACKBONE_BLOCKS)
+            self.decode = _conv(c4 + c8, FEATURE_CHANNELS_4)
+        else:
+            c2, c4, c8 = PLAIN_CHANNELS
+            self.feature = PlainFeatures()
+            self.decode = StackedInputConv(c4 + c8, FEATURE_CHANNELS_4)
         self.match = nn.Conv2d(FEATURE_CHANNELS_4, MATCH_CHANNELS, 1)
         self.target = nn.Conv2d(FEATURE_CHANNELS_4, TARGET_CHANNELS, 1, bias=False)
         volume_channels = self.num_bins * (1 + TARGET_CHANNELS) + FEATURE_CHANNELS_4
@@ -226,6 +270,8 @@ class FastLTNet(nn.Module):
         """Image -> (1/4 feature (B, 32, h, w), 1/2 MobileNetV2 map (B, 16, H/2, W/2))."""
         x2, x4, x8 = self.feature.levels(image)
         up = F.interpolate(x8, size=x4.shape[-2:], mode="bilinear", align_corners=False)
+        if isinstance(self.decode, StackedInputConv):
+            return self.decode(x4, up), x2
         return self.decode(torch.cat((x4, up), dim=1)), x2
 
     def _cost(self, corr: torch.Tensor, target: torch.Tensor, side: str, feature: torch.Tensor) -> torch.Tensor:
@@ -318,7 +364,7 @@ class FastLTNet(nn.Module):
         """What :func:`ltnet.model.loading.load_model` needs to rebuild this model."""
         from .. import __version__
 
-        return {"model": FAST_MODEL, "max_disp": self.max_disp, "ltnet_version": __version__}
+        return {"model": FAST_MODEL, "max_disp": self.max_disp, "features": self.features, "ltnet_version": __version__}
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""

@@ -202,7 +202,9 @@ def _build_fast(
         raise ValueError(f"{what}: {where} is a fast-model checkpoint, not a published LTNet one")
     trained = int(metadata["max_disp"])
     _check_fast_range(trained, max_disp, what)
-    model = FastLTNet(max_disp=trained, reference_ops=reference_ops)
+    model = FastLTNet(
+        max_disp=trained, reference_ops=reference_ops, features=str(metadata.get("features", "mobilenet"))
+    )
     ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
     model.load_state_dict(state_dict)
     return model.eval()
@@ -250,8 +252,10 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
         what: the caller (e.g. ``"--init-weights"``), for the messages.
     """
     state_dict, metadata, where = _read(weights, what)
-    if getattr(model, "model_name", "default") == "fast" and metadata.get("model") != "fast":
-        _load_backbone_into_fast(model, state_dict, f"{what} {where}")
+    if getattr(model, "model_name", "default") == "fast" and (
+        checkpoint_model(metadata) != "fast" or metadata.get("features", "mobilenet") != model.features
+    ):
+        _load_shared_into_fast(model, state_dict, f"{what} {where}")
         return
     try:
         ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} {where}")
@@ -260,14 +264,18 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
     model.load_state_dict(state_dict)
 
 
-def _load_backbone_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torch.Tensor], what: str) -> None:
-    """Start a FastLTNet from an LTNet checkpoint: the MobileNetV2 blocks both networks share
-    (``feature.conv_stem``, ``feature.bn1``, ``feature.block0`` .. ``block2``) are copied, the rest
-    of the fast network keeps its initialisation."""
+def _load_shared_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torch.Tensor], what: str) -> None:
+    """Start a FastLTNet from another network's checkpoint: every tensor whose name and shape the
+    two share is copied, the rest keeps its initialisation. From an LTNet checkpoint that is the
+    MobileNetV2 blocks (``feature.conv_stem``, ``feature.bn1``, ``feature.block0`` .. ``block2``,
+    for ``features="mobilenet"``); from a fast checkpoint with other features, everything after
+    the features (match, target, hourglass, upsampling weights)."""
     own = model.state_dict()
-    shared = {k: v for k, v in state_dict.items() if k.startswith("feature.") and k in own}
-    wanted = [k for k in own if k.startswith("feature.")]
-    missing = [k for k in wanted if k not in shared or tuple(shared[k].shape) != tuple(own[k].shape)]
-    if missing:
-        raise ValueError(f"{what}: not an LTNet checkpoint the fast network can start from; missing {missing[:5]}")
+    shared = {k: v for k, v in state_dict.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    if model.features == "mobilenet":
+        missing = [k for k in own if k.startswith("feature.") and k not in shared]
+        if missing:
+            raise ValueError(f"{what}: not a checkpoint the fast network can start from; missing {missing[:5]}")
+    if not shared:
+        raise ValueError(f"{what}: shares no tensor with the fast network ({model.features} features)")
     model.load_state_dict(shared, strict=False)

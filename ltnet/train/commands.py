@@ -231,6 +231,11 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         help="the network: default (LTNet as published) or fast (the real-time FastLTNet, docs/realtime.md)",
     )
     model.add_argument(
+        "--fast-features",
+        choices=("mobilenet", "plain"),
+        help="the fast model's features: mobilenet (starts from the default weights' backbone) or plain (faster)",
+    )
+    model.add_argument(
         "--init-imagenet",
         nargs="?",
         const=_DEFAULT_IMAGENET,

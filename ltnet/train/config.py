@@ -98,6 +98,8 @@ class TrainConfig:
         max_disp: disparity range in pixels, a multiple of 32.
         model: the network: "default" (LTNet as published) or "fast" (the
             real-time :class:`~ltnet.model.fast.FastLTNet`, whose weights are tied to max_disp).
+        fast_features: the fast model's feature extractor, "mobilenet" or "plain"
+            (:data:`ltnet.model.fast.FEATURES`).
         warp_rounding: the LRR forward warp's rounding, "nearest" or "floor".
         reference_ops: use the plain-torch operators instead of the native kernels.
         init_imagenet: torchvision's ImageNet MobileNetV2 file to initialise the backbone.
@@ -160,6 +162,7 @@ class TrainConfig:
     synthetic_length: int | None = None
     max_disp: int = DEFAULT_MAX_DISP
     model: str = "default"
+    fast_features: str = "mobilenet"
     warp_rounding: str = "nearest"
     reference_ops: bool = False
     init_imagenet: str | None = None
@@ -242,6 +245,8 @@ class TrainConfig:
             raise ValueError(f"--warp-rounding must be one of {WARP_ROUNDINGS}, got {self.warp_rounding!r}")
         if self.model not in MODELS:
             raise ValueError(f"--model must be one of {MODELS}, got {self.model!r}")
+        if self.fast_features not in ("mobilenet", "plain"):
+            raise ValueError(f"--fast-features must be 'mobilenet' or 'plain', got {self.fast_features!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISION_CHOICES:
