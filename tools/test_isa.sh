@@ -21,7 +21,7 @@
 # ltnet's own kernels are compiled for the build machine (-march=native) and are not capped.
 #
 # The tests: the operator tests (ATen's kernels are their reference), the precision decisions,
-# the optimised inference path, the shipped weights' recorded scores and bf16 bound (not their
+# the optimised inference path (and its docstring example), the shipped weights' recorded scores and bf16 bound (not their
 # scale-1.25 cases: slow, and the same kernels as the recorded-score test), and every test marked
 # bf16_inference or bf16_training (conftest.py skips them where the level cannot run them).
 #
@@ -39,7 +39,7 @@ REPORT="$OUT/report.txt"
 DETAILS="$OUT/details.txt"
 
 # Whole files, and files of which only the marked tests run.
-FILES=(tests/test_ops_*.py tests/test_precision.py tests/test_optimize.py tests/test_default_weights.py)
+FILES=(tests/test_ops_*.py tests/test_precision.py tests/test_optimize.py ltnet/model/optimize.py tests/test_default_weights.py)
 DESELECT=(--deselect tests/test_default_weights.py::test_scale_1_25_lowers_epe_on_the_indoor_pairs)
 MARKED=(tests/test_inference.py tests/test_confidence.py tests/test_train.py tests/test_adapt.py tests/test_adapt_folder.py)
 
