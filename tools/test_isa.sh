@@ -21,9 +21,10 @@
 # ltnet's own kernels are compiled for the build machine (-march=native) and are not capped.
 #
 # The tests: the operator tests (ATen's kernels are their reference), the precision decisions,
-# the optimised inference path (and its docstring example), the shipped weights' recorded scores and bf16 bound (not their
-# scale-1.25 cases: slow, and the same kernels as the recorded-score test), and every test marked
-# bf16_inference or bf16_training (conftest.py skips them where the level cannot run them).
+# the optimised inference path (and its docstring example), the shipped weights' recorded scores
+# and bf16 bound (not their scale-1.25 cases: slow, and the same kernels as the recorded-score
+# test), and every test marked bf16_inference or bf16_training (conftest.py skips them where the
+# level cannot run them).
 #
 # Environment: BUILD_VENV (.venv, as `make install` leaves it), ISA_LEVELS (default: every level
 # the CPU has, lowest first), ISA_NATIVE (0: leave native out of the default), LTNET_SHARED as for
