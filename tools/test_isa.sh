@@ -28,7 +28,7 @@
 #
 # Environment: BUILD_VENV (.venv, as `make install` leaves it), ISA_LEVELS (default: every level
 # the CPU has, lowest first), ISA_NATIVE (0: leave native out of the default), LTNET_SHARED as for
-# the tests. On a 2-core AVX2 EPYC (Zen 3) under load: default 167 s, avx2 88 s, native 92 s.
+# the tests. On a 2-core AVX2 EPYC (Zen 3) under load: default 192 s, avx2 105 s, native 102 s.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
