@@ -34,6 +34,8 @@ def main() -> None:
     parser.add_argument("--training", required=True, help="how (runs, commands, machine)")
     parser.add_argument("--steps", type=int, required=True, help="training steps in all")
     parser.add_argument("--model", choices=tuple(RELEASES), default="default", help="which packaged file")
+    parser.add_argument("--speed", help="the measured time, as `ltnet info` should print it (machine named)")
+    parser.add_argument("--preliminary", action="store_true", help="mark the weights preliminary (users are warned)")
     parser.add_argument("--out", type=Path, default=None, help="default: the model's packaged file")
     args = parser.parse_args()
     out, doc = RELEASES[args.model]
@@ -46,7 +48,7 @@ def main() -> None:
         "data": args.data,
         "training": args.training,
         "steps": args.steps,
-        "preliminary": False,
+        "preliminary": bool(args.preliminary),
         "validation_score": round(row["score"], 3),
     }
     for pair in ("motorcycle", "teddy", "sceneflow"):
@@ -65,6 +67,8 @@ def main() -> None:
         f"{record['sgbm_motorcycle_bad3']}), Teddy {record['teddy_epe']} / {record['teddy_bad3']} (SGBM "
         f"{record['sgbm_teddy_epe']} / {record['sgbm_teddy_bad3']}); {doc}"
     )
+    if args.speed:
+        record["speed"] = args.speed
     write_release_checkpoint(args.checkpoint, out, **record)
     print(f"wrote {out}: {json.dumps(record, indent=1)}")
 

@@ -234,7 +234,8 @@ def _load_default(
     metadata = checkpoint.get("metadata", {})
     if metadata.get("preliminary"):
         warnings.warn(
-            f"the shipped default weights are preliminary: {metadata.get('note', '')}",
+            f"the shipped {'default' if model == 'default' else model + '-model'} weights are preliminary: "
+            f"{metadata.get('note', '')}",
             PreliminaryWeightsWarning,
             stacklevel=4,
         )
