@@ -28,7 +28,8 @@ import torch.nn.functional as F
 
 from . import checkpoint as _ckpt
 from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
-from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, SIZE_MULTIPLE, TOP_K
+from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, TOP_K
+from .inputs import check_pair, peak_mass
 from .layers import BasicConv, leaky_relu
 from .upsampling import NEIGHBOURS, context_upsample
 
@@ -300,7 +301,7 @@ class FastLTNet(nn.Module):
         return context_upsample(disp_low, weights) * COST_SCALE
 
     def _run(self, left: torch.Tensor, right: torch.Tensor, right_view: bool) -> dict[str, torch.Tensor]:
-        _check_pair(left, right, self.max_disp)
+        check_pair("FastLTNet", left, right, self.max_disp)
         feature_left, x2_left = self._features(left)
         feature_right, _ = self._features(right)
         corr_left, corr_right = self.ops.correlation_volumes(
@@ -349,13 +350,12 @@ class FastLTNet(nn.Module):
         network has no left-right refinement). Costs one more hourglass pass than :meth:`forward`
         (the right view's)."""
         out = self._run(left, right, right_view=True)
-        probability = torch.softmax(out["cost_left"].float(), dim=1)
         return {
             "disp": out["disp"],
             "disp_left_low": out["disp_left"] * COST_SCALE,
             "disp_lrr_low": out["disp_left"] * COST_SCALE,
             "disp_right_low": out["disp_right"] * COST_SCALE,
-            "topk_mass": probability.topk(TOP_K, dim=1).values.sum(dim=1, keepdim=True),
+            "topk_mass": peak_mass(out["cost_left"]),
         }
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -376,17 +376,3 @@ def _soft_argmin(cost: torch.Tensor) -> torch.Tensor:
     probability = torch.softmax(cost.float(), dim=1)
     bins = torch.arange(cost.shape[1], dtype=probability.dtype, device=cost.device).view(1, -1, 1, 1)
     return (probability * bins).sum(dim=1)
-
-
-def _check_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:
-    if left.dim() != 4 or left.shape[1] != 3:
-        raise ValueError(f"FastLTNet: left must be (B, 3, H, W), got {tuple(left.shape)}")
-    if right.shape != left.shape:
-        raise ValueError(f"FastLTNet: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}")
-    if not left.is_floating_point() or right.dtype != left.dtype:
-        raise ValueError(f"FastLTNet: left and right must share a floating dtype, got {left.dtype} and {right.dtype}")
-    H, W = left.shape[-2:]
-    if H % SIZE_MULTIPLE or W % SIZE_MULTIPLE:
-        raise ValueError(f"FastLTNet: H and W must be multiples of {SIZE_MULTIPLE} (pad the images), got {H} x {W}")
-    if max_disp > W:
-        raise ValueError(f"FastLTNet: max_disp ({max_disp}) must not exceed the image width ({W})")

@@ -29,6 +29,7 @@ from .cost_volume import (
     make_target_layers,
     make_volume_agg,
 )
+from .inputs import check_pair, peak_mass
 from .layers import UP_KERNEL, UP_PADDING, UP_STRIDE, BasicConv
 from .refinement import LeftRightRefinement, StereoDRNetRefinement
 from .upsampling import context_upsample, make_spx, make_spx_2, make_spx_4
@@ -53,20 +54,6 @@ def _import_ops(reference: bool) -> ModuleType:
         raise ImportError(
             f"LTNet: cannot import {name} ({error}); build the native kernels or pass reference_ops=True"
         ) from error
-
-
-def _check_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:
-    if left.dim() != 4 or left.shape[1] != 3:
-        raise ValueError(f"LTNet: left must be (B, 3, H, W), got {tuple(left.shape)}")
-    if right.shape != left.shape:
-        raise ValueError(f"LTNet: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}")
-    if not left.is_floating_point() or right.dtype != left.dtype:
-        raise ValueError(f"LTNet: left and right must share a floating dtype, got {left.dtype} and {right.dtype}")
-    H, W = left.shape[-2:]
-    if H % SIZE_MULTIPLE or W % SIZE_MULTIPLE:
-        raise ValueError(f"LTNet: H and W must be multiples of {SIZE_MULTIPLE} (pad the images), got {H} x {W}")
-    if max_disp > W:
-        raise ValueError(f"LTNet: max_disp ({max_disp}) must not exceed the image width ({W})")
 
 
 class LTNet(nn.Module):
@@ -212,7 +199,7 @@ class LTNet(nn.Module):
             left 1/4 cost; with ``heads``, ``heads`` the four training-head disparities
             (B, 1, h, w) in bins: left 1/8, left 1/16, right 1/8, right 1/16.
         """
-        _check_pair(left, right, self.max_disp)
+        check_pair("LTNet", left, right, self.max_disp)
         ops = self.ops
         features_left, stem_2_left = self._features(left)
         features_right, _ = self._features(right)
@@ -302,13 +289,12 @@ class LTNet(nn.Module):
               confidence cue: near 1 where the cost has one clear peak).
         """
         out = self._run(left, right, heads=False)
-        probability = torch.softmax(out["cost_left"].squeeze(1).float(), dim=1)
         return {
             "disp": out["disp"],
             "disp_left_low": out["disp_left"] * COST_SCALE,
             "disp_lrr_low": out["disp_lrr"] * COST_SCALE,
             "disp_right_low": out["disp_right"] * COST_SCALE,
-            "topk_mass": probability.topk(TOP_K, dim=1).values.sum(dim=1, keepdim=True),
+            "topk_mass": peak_mass(out["cost_left"].squeeze(1)),
         }
 
     # -- checkpoints ---------------------------------------------------------------------------
