@@ -83,6 +83,21 @@ def samples(shared_dir: Path) -> Path:
     return path
 
 
+@pytest.fixture
+def teddy_pair(shared_dir: Path):
+    """Middlebury 2003 Teddy, quarter size: (left, right) RGB uint8 and the ground truth
+    disp2.png / 4 in pixels (0 = unknown)."""
+    import cv2
+    import numpy as np
+
+    folder = shared_dir / "data" / "samples" / "middlebury2003" / "teddy"
+    if not (folder / "disp2.png").is_file():
+        pytest.skip(f"Teddy is not in {folder}")
+    left, right = (cv2.cvtColor(cv2.imread(str(folder / n)), cv2.COLOR_BGR2RGB) for n in ("im2.png", "im6.png"))
+    raw = cv2.imread(str(folder / "disp2.png"), cv2.IMREAD_GRAYSCALE)
+    return left, right, raw.astype(np.float32) / 4
+
+
 @pytest.fixture(params=FULL_PRECISION_DTYPES, ids=dtype_id)
 def dtype(request) -> torch.dtype:
     """float32 and float64: the dtypes results are compared in to float error."""

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import warnings
 
-import cv2
 import numpy as np
 import pytest
 import torch
@@ -62,22 +61,12 @@ def test_score_on_the_motorcycle_pair_as_recorded_and_far_better_than_chance(met
     assert epe == pytest.approx(metadata["motorcycle_epe"], abs=0.05)
 
 
-def _teddy(shared_dir):
-    """Middlebury 2003 Teddy, quarter size: RGB uint8 pair, ground truth disp2.png / 4 (0 = unknown)."""
-    folder = shared_dir / "data" / "samples" / "middlebury2003" / "teddy"
-    if not (folder / "disp2.png").is_file():
-        pytest.skip(f"Teddy is not in {folder}")
-    left, right = (cv2.cvtColor(cv2.imread(str(folder / n)), cv2.COLOR_BGR2RGB) for n in ("im2.png", "im6.png"))
-    raw = cv2.imread(str(folder / "disp2.png"), cv2.IMREAD_GRAYSCALE)
-    return left, right, raw.astype(np.float32) / 4
-
-
 @pytest.mark.parametrize("pair", ["motorcycle", "teddy"])
 @pytest.mark.bf16_inference
 def test_bf16_inference_stays_within_0_05_px_epe_of_fp32(pair, request):
     # The goal for the shipped weights (the disparity regression stays float32 under bf16). The
     # SceneFlow frame is left out: its EPE moves by px with rounding alone (docs/default_weights.md).
-    left, right, gt = load_demo_pair() if pair == "motorcycle" else _teddy(request.getfixturevalue("shared_dir"))
+    left, right, gt = load_demo_pair() if pair == "motorcycle" else request.getfixturevalue("teddy_pair")
     valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
     epe = {}
     for precision in ("fp32", "bf16"):
@@ -92,7 +81,7 @@ def test_bf16_inference_stays_within_0_05_px_epe_of_fp32(pair, request):
 def test_scale_1_25_lowers_epe_on_the_indoor_pairs(pair, request):
     # What docs/default_weights.md reports for StereoMatcher(scale=1.25): on pairs whose
     # disparities are small against the range, the network resolves them better at 1.25x the size.
-    left, right, gt = load_demo_pair() if pair == "motorcycle" else _teddy(request.getfixturevalue("shared_dir"))
+    left, right, gt = load_demo_pair() if pair == "motorcycle" else request.getfixturevalue("teddy_pair")
     valid = np.isfinite(gt) & (np.nan_to_num(gt) > 0)
     epe = {}
     for scale in (1.0, 1.25):

@@ -290,7 +290,8 @@ class TestWeights:
 
     def test_uses_packaged_default_weights_when_present(self, tmp_path, source_model, monkeypatch):
         source_model.save(tmp_path / "ltnet_default.pt")
-        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default": tmp_path / "ltnet_default.pt")
+        packaged = tmp_path / "ltnet_default.pt"
+        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default": packaged)
         with warnings.catch_warnings():
             warnings.simplefilter("error", NoDefaultWeightsWarning)
             matcher = StereoMatcher(max_disp=MAX_DISP)
