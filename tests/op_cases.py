@@ -864,3 +864,14 @@ def extreme_inputs(op: str) -> list[tuple[str, tuple]]:
             ("width_0", (full((2, 1, 3, 0), 0.0), "right", "floor")),
         ]
     raise KeyError(op)
+
+
+def native_ops_available() -> bool:
+    """Whether ltnet's compiled kernels load (the tests that compare native and reference
+    networks run the reference ops alone where they do not)."""
+    try:
+        import ltnet.ops  # noqa: F401
+
+        return hasattr(torch.ops.ltnet, "correlation_volumes")
+    except (ImportError, AttributeError, RuntimeError):
+        return False

@@ -15,6 +15,7 @@ import argparse
 import pytest
 import torch
 import torch.nn.functional as F
+from op_cases import native_ops_available
 
 import ltnet.export
 from ltnet.cli import main
@@ -24,15 +25,6 @@ from ltnet.model import LTNet
 HEIGHT, WIDTH, MAX_DISP = 64, 128, 32
 # onnxruntime against the PyTorch model (native ops, BatchNorms unfolded), pixels.
 ATOL_PX = 1e-3
-
-
-def _native_ops_available() -> bool:
-    try:
-        import ltnet.ops  # noqa: F401
-
-        return hasattr(torch.ops.ltnet, "correlation_volumes")
-    except (ImportError, AttributeError, RuntimeError):
-        return False
 
 
 # Small cases: one thread runs them faster than two (conftest.one_thread).
@@ -49,7 +41,7 @@ def golden(shared_dir):
         golden_dir / "published_seed7_maxdisp64.pt",
         max_disp=MAX_DISP,
         warp_rounding="nearest",
-        reference_ops=not _native_ops_available(),
+        reference_ops=not native_ops_available(),
     ).eval()
     # Batch 1: the pair at half size; batch 2: that and the centre crop of the full-size pair.
     half = [F.avg_pool2d(io[side], 2) for side in ("left", "right")]
@@ -110,7 +102,7 @@ class TestOnnxRuntime:
 
     def test_callers_model_is_unchanged(self, golden, exported):
         model, _ = golden
-        assert model.reference_ops == (not _native_ops_available())
+        assert model.reference_ops == (not native_ops_available())
         assert not model.training and isinstance(model.hourglass_fusion.conv1[0].bn, torch.nn.BatchNorm3d)
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from op_cases import native_ops_available
 
 from ltnet.model import LTNet, MobileNetV2Backbone, imagenet_state_dict_to_backbone, load_imagenet_weights
 
@@ -44,16 +45,7 @@ def _needs(path: Path) -> pytest.MarkDecorator:
     return pytest.mark.skipif(not path.exists(), reason=f"shared test data not found: {path} (set LTNET_SHARED)")
 
 
-def _native_ops_available() -> bool:
-    try:
-        import ltnet.ops  # noqa: F401
-
-        return hasattr(torch.ops.ltnet, "correlation_volumes")
-    except (ImportError, AttributeError, RuntimeError):
-        return False
-
-
-NATIVE = _native_ops_available()
+NATIVE = native_ops_available()
 # Model tests run single-threaded by default: on a shared 2-core box, two OpenMP threads per
 # process oversubscribe the cores and a small forward becomes ~30x slower. Thread-count
 # independence is the kernel tests' concern.

@@ -13,6 +13,7 @@ import copy
 import pytest
 import torch
 import torch.nn as nn
+from op_cases import native_ops_available
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.modules.conv import _ConvNd
 
@@ -43,15 +44,6 @@ UNAPPLIED_BATCHNORMS = ("hourglass_fusion.conv1_up.bn", "mid_8x.bn", "mid_16x.0.
 MEMORY_FORMATS = {4: torch.channels_last, 5: torch.channels_last_3d}
 
 
-def _native_ops_available() -> bool:
-    try:
-        import ltnet.ops  # noqa: F401
-
-        return hasattr(torch.ops.ltnet, "correlation_volumes")
-    except (ImportError, AttributeError, RuntimeError):
-        return False
-
-
 # Small cases: one thread runs them faster than two (conftest.one_thread).
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -79,7 +71,7 @@ def golden(shared_dir):
         golden_dir / "published_seed7_maxdisp64.pt",
         max_disp=io["max_disp"],
         warp_rounding="nearest",
-        reference_ops=not _native_ops_available(),
+        reference_ops=not native_ops_available(),
     ).eval()
     state = {key: value.clone() for key, value in model.state_dict().items()}
     module_types = {name: type(module) for name, module in model.named_modules()}
