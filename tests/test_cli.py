@@ -478,7 +478,7 @@ class TestEarlyErrors:
         blocker = tmp_path / "afile"
         blocker.write_text("")
         calls = []
-        monkeypatch.setattr("ltnet.cli._make_matcher", lambda args: calls.append(1))
+        monkeypatch.setattr("ltnet.cli.predict._make_matcher", lambda args: calls.append(1))
         for extra in (
             ["-o", str(blocker / "d.png")],
             ["-o", str(tmp_path / "d.png"), "--save-npy", str(blocker / "d.npy")],

@@ -155,7 +155,7 @@ class TestCommandLine:
         left, right = _pair()
         for name, image in (("l.png", left), ("r.png", right)):
             cv2.imwrite(str(tmp_path / name), (image * 255).astype(np.uint8))
-        monkeypatch.setattr("ltnet.cli._make_matcher", lambda args: random_matcher)
+        monkeypatch.setattr("ltnet.cli.predict._make_matcher", lambda args: random_matcher)
         argv = ["predict", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "out.png")]
         assert main([*argv, "--save-confidence", "--min-confidence", "0.2", "--save-npy"]) == 0
         confidence = np.load(tmp_path / "out_confidence.npy")

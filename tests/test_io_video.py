@@ -104,7 +104,7 @@ def test_two_sizes_are_an_error_naming_the_frame(tmp_path):
 
 
 def test_the_command_line(tmp_path, videos, monkeypatch, capsys):
-    monkeypatch.setattr("ltnet.cli._make_matcher", lambda args: Brightness())
+    monkeypatch.setattr("ltnet.cli.predict._make_matcher", lambda args: Brightness())
     out = tmp_path / "disp.mp4"
     assert main(["predict", "--video", *map(str, videos), "-o", str(out), "--save-npy"]) == 0
     printed = capsys.readouterr().out

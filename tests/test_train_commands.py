@@ -144,3 +144,41 @@ def test_schedule_help_describes_the_presets_from_their_table(monkeypatch):
     for name, preset in SCHEDULES.items():
         if "epochs" in preset:
             assert f"{name}: {preset['epochs']} epochs, lr x {preset['gamma']:g}" in line
+
+
+def test_every_command_follows_the_one_help_convention():
+    """The inference commands too: no default written by hand, and one text per shared flag."""
+    from ltnet.cli import build_parser
+
+    parser = build_parser()
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    texts: dict[str, set[str]] = {}
+    for name, command in subparsers.choices.items():
+        for action in command._actions:
+            assert "(default:" not in (action.help or ""), f"ltnet {name} {action.option_strings}"
+            if action.option_strings:
+                texts.setdefault(action.option_strings[-1], set()).add(action.help)
+    assert len(texts["--threads"]) == 1 and len(texts["--no-progress"]) == 1
+    assert len(texts["--keep-water-labels"]) == 1
+
+
+def test_adapt_has_an_option_per_adapt_config_field_and_passes_them_all(monkeypatch, tmp_path):
+    from ltnet.cli.adapt import add_adapt_parser
+    from ltnet.train.config import AdaptConfig
+
+    parser = argparse.ArgumentParser(prog="ltnet")
+    adapt = add_adapt_parser(parser.add_subparsers(dest="command", required=True))
+    for field in dataclasses.fields(AdaptConfig):
+        assert option(adapt, "--" + field.name.replace("_", "-")).default == field.default, field.name
+    seen = {}
+
+    def fake(left, right, out, **kwargs):
+        seen.update(kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("ltnet.train.adapt.adapt_to_folder", fake)
+    args = parser.parse_args(["adapt", str(tmp_path), "--out", str(tmp_path / "run"), "--crop", "64", "128"])
+    with pytest.raises(KeyboardInterrupt):
+        args.handler(args)
+    expected = {**dataclasses.asdict(AdaptConfig()), "crop": (64, 128)}
+    assert {key: seen[key] for key in expected} == expected

@@ -15,11 +15,12 @@ Submodules:
 - :mod:`~ltnet.train.run_log`: ``log.csv``, ``val.csv``, JSON files, progress bar, TensorBoard;
 - :mod:`~ltnet.train.evaluate`: evaluation and k-fold cross-validation;
 - :mod:`~ltnet.train.distill`: teacher labels and the two-stage distillation;
-- :mod:`~ltnet.train.commands`: the ``ltnet train / evaluate / distill / teacher-labels /
-  cross-validate`` commands.
+- :mod:`~ltnet.train.commands`: the old home of the ``ltnet train / evaluate / distill /
+  teacher-labels / cross-validate / adapt`` commands, now :mod:`ltnet.cli` (one module per command);
+  the names are re-exported here.
 
-The names below are imported on first use, so the command line can build its parsers from
-:mod:`~ltnet.train.commands` without importing torch.
+The names below are imported on first use, so the command line can build its parsers (they read
+:mod:`~ltnet.train.config`) without importing torch.
 """
 
 from __future__ import annotations

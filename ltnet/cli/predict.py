@@ -1,47 +1,34 @@
-"""The ``ltnet`` command line: ``ltnet predict ...``, ``ltnet info``, ``ltnet export ...``.
+"""``ltnet predict``: the disparity (and depth, point cloud, confidence) of one pair, two
+folders of pairs, a pair list, two videos or the demo pair.
 
-The CLI only parses arguments and calls library functions: :mod:`ltnet.predict` and
-:mod:`ltnet.io` (pairs, calibration, output files), :class:`ltnet.inference.StereoMatcher`,
-:mod:`ltnet.info`, :mod:`ltnet.export`, and :mod:`ltnet.train.commands` for the training commands.
-
-Adding a command (``train``, ``evaluate``, ``export``...):
-
-1. write ``add_<name>_parser(subparsers)``: it calls ``subparsers.add_parser("<name>", ...)``,
-   adds the arguments and ``set_defaults(handler=<function(args) -> int>)``;
-2. append it to :data:`SUBCOMMANDS`.
-
-This module imports no torch, numpy or OpenCV (``python -c "import ltnet.cli"`` stays quick):
-handlers import what they need inside the function and return an exit code
-(:mod:`ltnet.exit_codes`). For a user error (missing file, bad value) they raise ``OSError`` or
-``ValueError`` with a message naming the culprit: :func:`main` prints it as one line,
-``ltnet <command>: error: <message>``, and exits with 2, without a traceback.
+The handler checks the options (a user error raises ValueError naming the option), then calls
+:class:`ltnet.inference.StereoMatcher`, :func:`ltnet.predict.predict_pairs`,
+:mod:`ltnet.io` (pairs, calibration, outputs, video); all of them imported inside the functions.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
-import warnings
-from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from .io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
-from .model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE, MODELS, SIZE_MULTIPLE
-from .precision import PRECISION_CHOICES
+from ..exit_codes import EXIT_OK
+from ..io.outputs import DEFAULT_OUTPUTS, DEPTH_SUFFIXES, OUTPUT_KINDS
+from ..model.constants import DEFAULT_MAX_DISP, DISP_MULTIPLE
+from .options import (
+    add_max_disp,
+    add_model,
+    add_precision,
+    add_threads,
+    add_weights,
+    new_parser,
+    option_name,
+    report_weight_warnings,
+)
 
-__all__ = [
-    "SUBCOMMANDS",
-    "build_parser",
-    "main",
-    "add_predict_parser",
-    "add_info_parser",
-    "add_export_parser",
-]
+__all__ = ["add_predict_parser", "run_predict"]
 
-# Set by an option given without a path: the file is named after the colour PNG.
 _DERIVED = True
 # The options that name an output file (their argparse dest), each with an optional PATH, and the
 # output kind (ltnet.io.outputs.OUTPUT_KINDS) each writes; the colour PNG (-o) is always written.
@@ -59,17 +46,11 @@ _COMPANIONS = {"confidence": ("confidence_npy", ".npy")}
 EXPORT_HEIGHT, EXPORT_WIDTH = 480, 640
 
 
-def _option(dest: str) -> str:
-    return "--" + dest.replace("_", "-")
-
-
-# ------------------------------------------------------------------------------------- predict
-
-
 def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``ltnet predict``: disparity (and depth, point cloud) for one pair or two folders."""
     derived = ", ".join("OUT" + OUTPUT_KINDS[kind].suffix for kind in _FILE_OPTIONS.values())
-    parser = subparsers.add_parser(
+    parser = new_parser(
+        subparsers,
         "predict",
         help="disparity of a rectified stereo pair (or of two folders of pairs)",
         description=(
@@ -86,7 +67,6 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
             "  ltnet predict lefts/ rights/ -o out/ --max-disp 128 --threads 4\n"
             "  ltnet predict --demo -o motorcycle.png"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "left",
@@ -122,33 +102,18 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
 
     model = parser.add_argument_group("model")
-    model.add_argument(
-        "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
-    )
-    _add_model_option(model)
-    model.add_argument(
-        "--max-disp",
-        type=int,
-        default=DEFAULT_MAX_DISP,
-        metavar="N",
-        help=f"disparity search range in pixels, any N >= 1 (the network runs at the next multiple of "
-        f"{DISP_MULTIPLE}; disparities are clipped to N) (default: %(default)s)",
-    )
-    model.add_argument(
-        "--precision",
-        choices=PRECISION_CHOICES,
-        default="auto",
-        help="bf16 runs under CPU autocast; auto: bf16 where the CPU has AMX or AVX512-BF16, else fp32 "
-        "(`ltnet info` says which) (default: %(default)s)",
-    )
-    model.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
+    add_weights(model)
+    add_model(model)
+    add_max_disp(model, DEFAULT_MAX_DISP, any_value=True)
+    add_precision(model, "auto")
+    add_threads(model)
     model.add_argument(
         "--scale",
         type=float,
         default=1.0,
         metavar="S",
         help="run the network on the pair resized by S (0.25-4) and bring the disparity back: 1.25 helps "
-        "indoor pairs whose disparities are small against --max-disp, at S*S the time (default: %(default)s)",
+        "indoor pairs whose disparities are small against --max-disp, at S*S the time",
     )
     model.add_argument(
         "--adapt",
@@ -157,7 +122,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         default=0,
         metavar="N",
         help="test-time adaptation: N self-supervised steps on each pair before predicting it "
-        "(slow: each step costs about two forward passes; see docs/adaptation.md) (default: %(default)s)",
+        "(slow: each step costs about two forward passes; see docs/adaptation.md)",
     )
     model.add_argument(
         "--adapt-carry",
@@ -171,19 +136,19 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
         choices=("p99", "max-disp"),
         default="p99",
         help="disparity drawn with the last colour: the 99th percentile of the image (the whole "
-        "colour range for the scene) or --max-disp (comparable between images) (default: p99)",
+        "colour range for the scene) or --max-disp (comparable between images)",
     )
     optional_path = {"nargs": "?", "const": _DERIVED, "type": Path, "metavar": "PATH"}
     for dest, kind in _FILE_OPTIONS.items():
-        out.add_argument(_option(dest), **optional_path, help=OUTPUT_KINDS[kind].description)
-    out.add_argument("--ply-ascii", action="store_true", help="PLY as text (default: binary little-endian)")
+        out.add_argument(option_name(dest), **optional_path, help=OUTPUT_KINDS[kind].description)
+    out.add_argument("--ply-ascii", action="store_true", help="PLY as text (omitted: binary little-endian)")
     out.add_argument("-q", "--quiet", action="store_true", help="print nothing on success (errors still go to stderr)")
     out.add_argument(
         "--min-confidence",
         type=float,
         metavar="C",
         help="pixels of confidence below C (0-1) are invalid in every output: NaN in npy / pfm / depth, 0 in "
-        "the 16-bit PNG, black in the colour PNG, no point in the PLY (default: every pixel valid)",
+        "the 16-bit PNG, black in the colour PNG, no point in the PLY (omitted: every pixel valid)",
     )
 
     calib = parser.add_argument_group("calibration, for --save-depth and --ply")
@@ -196,17 +161,15 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
     calib.add_argument("--focal", type=float, metavar="PX", help="focal length in pixels")
     calib.add_argument("--baseline", type=float, metavar="M", help="baseline in metres")
-    calib.add_argument(
-        "--doffs", type=float, default=0.0, metavar="PX", help="cx_right - cx_left in pixels (default: 0)"
-    )
-    calib.add_argument("--cx", type=float, metavar="PX", help="principal point column (default: image centre)")
-    calib.add_argument("--cy", type=float, metavar="PX", help="principal point row (default: image centre)")
+    calib.add_argument("--doffs", type=float, default=0.0, metavar="PX", help="cx_right - cx_left in pixels")
+    calib.add_argument("--cx", type=float, metavar="PX", help="principal point column (omitted: image centre)")
+    calib.add_argument("--cy", type=float, metavar="PX", help="principal point row (omitted: image centre)")
     parser.set_defaults(handler=run_predict)
     return parser
 
 
 def _check_video_args(args: argparse.Namespace) -> None:
-    from .io.video import VIDEO_SUFFIXES
+    from ..io.video import VIDEO_SUFFIXES
 
     if args.demo or args.pairs is not None:
         raise ValueError("--video takes LEFT RIGHT videos (or one with --side-by-side), not --demo or --pairs")
@@ -214,14 +177,14 @@ def _check_video_args(args: argparse.Namespace) -> None:
         raise ValueError("--video needs LEFT.mp4 RIGHT.mp4, or one video with --side-by-side")
     if args.output.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(f"with --video, -o must be a video ({', '.join(VIDEO_SUFFIXES)}), got {args.output}")
-    others = [_option(dest) for dest in _FILE_OPTIONS if dest != "save_npy" and getattr(args, dest) is not None]
+    others = [option_name(dest) for dest in _FILE_OPTIONS if dest != "save_npy" and getattr(args, dest) is not None]
     if others or args.min_confidence is not None:
         extra = ", ".join(others + (["--min-confidence"] if args.min_confidence is not None else []))
         raise ValueError(f"--video writes the disparity video and --save-npy frames only, not {extra}")
 
 
 def _check_predict_args(args: argparse.Namespace) -> None:
-    from .io.pairs import IMAGE_SUFFIXES
+    from ..io.pairs import IMAGE_SUFFIXES
 
     if args.side_by_side and not args.video:
         raise ValueError("--side-by-side goes with --video")
@@ -286,7 +249,7 @@ def _needs_calibration(args: argparse.Namespace) -> bool:
 def _calibration(args: argparse.Namespace, default: Any = None) -> Any:
     """The Calibration from --calib or --focal/--baseline/--doffs/--cx/--cy, else ``default``;
     None when no output needs one."""
-    from .io.calibration import Calibration, read_calibration
+    from ..io.calibration import Calibration, read_calibration
 
     if not _needs_calibration(args):
         return None
@@ -302,21 +265,8 @@ def _vmax(args: argparse.Namespace) -> float | None:
     return float(args.max_disp) if args.color_scale == "max-disp" else None
 
 
-def _report_weight_warnings(args: argparse.Namespace, build: Callable[[], Any]) -> Any:
-    """Call ``build()``; print a missing-default-weights warning as one plain line."""
-    from .model.loading import NoDefaultWeightsWarning
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", NoDefaultWeightsWarning)
-        result = build()
-    for warning in caught:
-        # One plain line instead of a warnings-module report with file and line.
-        print(f"ltnet {args.command}: warning: {warning.message}", file=sys.stderr)
-    return result
-
-
 def _make_matcher(args: argparse.Namespace):
-    from .inference import StereoMatcher
+    from ..inference import StereoMatcher
 
     if args.max_disp >= 1 and args.max_disp % DISP_MULTIPLE:
         network = -(-args.max_disp // DISP_MULTIPLE) * DISP_MULTIPLE
@@ -326,7 +276,7 @@ def _make_matcher(args: argparse.Namespace):
             file=sys.stderr,
         )
 
-    return _report_weight_warnings(
+    return report_weight_warnings(
         args,
         lambda: StereoMatcher(
             args.weights,
@@ -341,16 +291,6 @@ def _make_matcher(args: argparse.Namespace):
     )
 
 
-def _add_model_option(group) -> None:
-    group.add_argument(
-        "--model",
-        choices=MODELS,
-        default=None,
-        help="which network: default (LTNet, the accurate one) or fast (the real-time one, docs/realtime.md); "
-        "with --weights, the checkpoint's own unless given (default: default)",
-    )
-
-
 def run_predict(args: argparse.Namespace) -> int:
     """Handler of ``ltnet predict`` (see :func:`add_predict_parser`)."""
     _check_predict_args(args)
@@ -360,7 +300,7 @@ def run_predict(args: argparse.Namespace) -> int:
         return _run_video(args)
     if _folder_mode(args):
         return _run_folders(args)
-    from .io.pairs import read_pair
+    from ..io.pairs import read_pair
 
     calibration = _calibration(args)
     left, right = read_pair(args.left, args.right)
@@ -376,7 +316,7 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
     the matcher). ``args.written`` gets the files (kind -> path)."""
     import time
 
-    from .io.outputs import check_writable, needs_confidence, output_paths, write_outputs
+    from ..io.outputs import check_writable, needs_confidence, output_paths, write_outputs
 
     kinds = _output_kinds(args)
     paths = {"png": args.output, **_explicit_paths(args)}
@@ -408,7 +348,7 @@ def _predict_and_write(args: argparse.Namespace, left: Any, right: Any, calibrat
 
 
 def _run_video(args: argparse.Namespace) -> int:
-    from .io.video import predict_video
+    from ..io.video import predict_video
 
     npy_dir = None
     if args.save_npy is not None:
@@ -442,7 +382,7 @@ def _folder_mode(args: argparse.Namespace) -> bool:
 
 def _pairs(args: argparse.Namespace) -> list:
     """The pairs of folder mode: --pairs LIST, LEFT_DIR RIGHT_DIR, or one folder found by names."""
-    from .io.pairs import find_pairs, pair_folders, read_pair_list
+    from ..io.pairs import find_pairs, pair_folders, read_pair_list
 
     if args.pairs is not None:
         return read_pair_list(args.pairs)
@@ -454,11 +394,11 @@ def _pairs(args: argparse.Namespace) -> list:
 
 
 def _run_folders(args: argparse.Namespace) -> int:
-    from .predict import predict_pairs
+    from ..predict import predict_pairs
 
     explicit = [dest for dest, kind in _FILE_OPTIONS.items() if kind in _explicit_paths(args)]
     if explicit:
-        names = ", ".join(map(_option, explicit))
+        names = ", ".join(map(option_name, explicit))
         raise ValueError(f"in folder mode {names} take no PATH: files are named after each pair")
     calibration = _calibration(args)
     pairs = _pairs(args)
@@ -490,8 +430,8 @@ def _run_folders(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .io.demo import MOTORCYCLE_CALIBRATION, load_demo_pair
-    from .metrics import disparity_metrics
+    from ..io.demo import MOTORCYCLE_CALIBRATION, load_demo_pair
+    from ..metrics import disparity_metrics
 
     # The pair's own calibration serves --save-depth / --ply unless one is given.
     calibration = _calibration(args, default=MOTORCYCLE_CALIBRATION)
@@ -508,168 +448,3 @@ def _run_demo(args: argparse.Namespace) -> int:
         f"{seconds:.2f} s{note}; wrote {args.output}"
     )
     return EXIT_OK
-
-
-# ---------------------------------------------------------------------------------------- info
-
-
-def add_info_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """``ltnet info``: versions, native kernels, weights, threads and CPU features."""
-    parser = subparsers.add_parser(
-        "info",
-        help="versions, native kernels, threads, CPU features",
-        description="Print what decides whether and how fast ltnet runs here (paste it into bug reports).",
-    )
-    parser.set_defaults(handler=run_info)
-    return parser
-
-
-def run_info(args: argparse.Namespace) -> int:
-    """Handler of ``ltnet info``."""
-    from .info import runtime_info
-
-    info = runtime_info()
-    labels = {
-        "ltnet": "ltnet",
-        "torch": "torch",
-        "built_with_torch": "built with torch",
-        "native_kernels": "native kernels",
-        "default_weights": "default weights",
-        "default_model": "default model",
-        "fast_model": "fast model",
-        "threads": "torch threads",
-        "cpu": "cpu",
-        "cpu_capability": "cpu capability",
-        "cpu_flags": "cpu flags",
-        "auto_precision": "precision auto",
-    }
-    width = max(map(len, labels.values()))
-    for key, label in labels.items():
-        print(f"{label:<{width}}  {info[key]}")
-    return EXIT_OK
-
-
-# -------------------------------------------------------------------------------------- export
-
-
-def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """``ltnet export``: the network as an ONNX file (dynamic batch, fixed image size)."""
-    parser = subparsers.add_parser(
-        "export",
-        help="write the network as an ONNX file",
-        description=(
-            "Export LTNet (eval mode, BatchNorms folded, plain-torch operators: standard ONNX ops\n"
-            "only) to ONNX. Inputs 'left' and 'right' (B, 3, H, W) float32, ImageNet-normalised\n"
-            "RGB; output 'disparity' (B, 1, H, W) in pixels. B is dynamic, H and W are fixed:\n"
-            "pad other image sizes to them (right and bottom). Needs onnx and onnxscript."
-        ),
-        epilog="example:\n  ltnet export --onnx ltnet.onnx --weights ltnet.pt --height 384 --width 1248",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("--onnx", required=True, type=Path, metavar="OUT", help="the .onnx file to write")
-    parser.add_argument(
-        "--weights", type=Path, help="checkpoint, ltnet's or a published one (default: packaged weights)"
-    )
-    parser.add_argument(
-        "--height",
-        type=int,
-        default=EXPORT_HEIGHT,
-        metavar="H",
-        help=f"input height, a multiple of {SIZE_MULTIPLE} (default: %(default)s)",
-    )
-    parser.add_argument(
-        "--width",
-        type=int,
-        default=EXPORT_WIDTH,
-        metavar="W",
-        help=f"input width, a multiple of {SIZE_MULTIPLE} and >= --max-disp (default: %(default)s)",
-    )
-    parser.add_argument(
-        "--max-disp",
-        type=int,
-        default=DEFAULT_MAX_DISP,
-        metavar="N",
-        help=f"disparity search range in pixels, any N >= 1 (the network runs at the next multiple of "
-        f"{DISP_MULTIPLE}; disparities are clipped to N) (default: %(default)s)",
-    )
-    _add_model_option(parser)
-    parser.add_argument("--opset", type=int, default=None, metavar="N", help="ONNX opset, >= 18 (default: 18)")
-    parser.set_defaults(handler=run_export)
-    return parser
-
-
-def run_export(args: argparse.Namespace) -> int:
-    """Handler of ``ltnet export`` (see :func:`add_export_parser`)."""
-    from .export import DEFAULT_OPSET, export_onnx
-    from .model.loading import load_model
-
-    opset = DEFAULT_OPSET if args.opset is None else args.opset
-    model = _report_weight_warnings(args, lambda: load_model(args.weights, max_disp=args.max_disp, model=args.model))
-    path = export_onnx(model, args.onnx, args.height, args.width, opset=opset)
-    megabytes = path.stat().st_size / 2**20
-    print(
-        f"wrote {path} ({megabytes:.1f} MiB, opset {opset}): left, right (B, 3, {args.height}, "
-        f"{args.width}) -> disparity (B, 1, {args.height}, {args.width}), max_disp {args.max_disp}"
-    )
-    return EXIT_OK
-
-
-# ---------------------------------------------------------------------------------------- main
-
-
-def _train_command(name: str) -> Callable[[argparse._SubParsersAction], argparse.ArgumentParser]:
-    """``ltnet.train.commands.<name>``, imported when the parser is built rather than with this
-    module (``import ltnet.cli`` must not import the training code)."""
-
-    def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-        return getattr(importlib.import_module("ltnet.train.commands"), name)(subparsers)
-
-    add_parser.__name__ = add_parser.__qualname__ = name
-    return add_parser
-
-
-# One function per command; append yours (see the module docstring).
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], argparse.ArgumentParser]] = [
-    add_predict_parser,
-    add_info_parser,
-    add_export_parser,
-    _train_command("add_train_parser"),
-    _train_command("add_evaluate_parser"),
-    _train_command("add_distill_parser"),
-    _train_command("add_teacher_labels_parser"),
-    _train_command("add_cross_validate_parser"),
-    _train_command("add_adapt_parser"),
-]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The ``ltnet`` parser with every command of :data:`SUBCOMMANDS`."""
-    from . import __version__
-
-    parser = argparse.ArgumentParser(prog="ltnet", description="LTNet stereo matching on CPUs.")
-    parser.add_argument("--version", action="version", version=f"ltnet {__version__}")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add_parser in SUBCOMMANDS:
-        add_parser(subparsers)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``ltnet`` command line.
-
-    Args:
-        argv: the arguments without the program name. Default: ``sys.argv[1:]``.
-
-    Returns:
-        the exit code: 0, or 2 for a user error (printed as one line on stderr). Usage errors
-        exit through argparse's ``SystemExit(2)``.
-    """
-    args = build_parser().parse_args(argv)
-    try:
-        return args.handler(args)
-    except (OSError, ValueError, ImportError) as error:
-        # User errors: a missing or unreadable file, a bad value. Bugs keep their traceback.
-        print(f"ltnet {args.command}: error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        return EXIT_INTERRUPTED
