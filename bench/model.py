@@ -115,8 +115,9 @@ def fast_part_times(network, left, right, min_time: float) -> dict:
         def post(_module, _inputs, _output, name=name):
             spent[name] = spent.get(name, 0.0) + time.perf_counter() - spent["_start"][name]
 
-        # The backbone is called through its levels() method: time its children instead.
-        targets = list(module.children()) if name == "feature" else [module]
+        # The backbone (through its levels() method) and the upsampling-weight head (part by
+        # part) are not called as modules: time their children instead.
+        targets = list(module.children()) if name in ("feature", "guide") else [module]
         for target in targets:
             handles.append(target.register_forward_pre_hook(pre))
             handles.append(target.register_forward_hook(post))
