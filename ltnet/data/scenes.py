@@ -1,14 +1,57 @@
-"""The v2 scene builder's former address: ``ltnet.data.scenes`` is :mod:`ltnet.data.synthetic.scenes`.
+"""The v2 scene builder's former address: :mod:`ltnet.data.synthetic.scenes` under its old name.
 
 Generator v2 (``SyntheticConfig(scene="v2")``) lives in the package :mod:`ltnet.data.synthetic`;
-this module makes its old name the same module object, so ``from ltnet.data import scenes``
-keeps working without a second list of names to keep in step.
+this module re-exports its public names so that ``from ltnet.data import scenes`` keeps working.
 """
 
 from __future__ import annotations
 
-import sys
+from .synthetic.scenes import (
+    LAYOUTS,
+    MATERIALS,
+    OBJECT_KINDS,
+    Box,
+    Camera,
+    Cutout,
+    Cylinder,
+    HeightField,
+    Material,
+    Plane,
+    RiverMaterial,
+    RoadMaterial,
+    Scene,
+    Shape,
+    Sky,
+    Skyline,
+    Sphere,
+    Texture,
+    build_scene,
+    generate,
+    natural_pyramids,
+    render,
+)
 
-from .synthetic import scenes as _scenes
-
-sys.modules[__name__] = _scenes
+__all__ = [
+    "Camera",
+    "Texture",
+    "Material",
+    "RoadMaterial",
+    "RiverMaterial",
+    "Shape",
+    "Plane",
+    "Cutout",
+    "Skyline",
+    "Sphere",
+    "Box",
+    "Cylinder",
+    "HeightField",
+    "Sky",
+    "Scene",
+    "render",
+    "build_scene",
+    "generate",
+    "natural_pyramids",
+    "LAYOUTS",
+    "OBJECT_KINDS",
+    "MATERIALS",
+]
