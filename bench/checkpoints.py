@@ -22,7 +22,7 @@ import numpy as np
 from ltnet.inference import StereoMatcher
 from ltnet.visualize import colorize_disparity
 
-from ._timing import machine_info, print_table, write_json
+from ._timing import machine_info, machine_record, print_table, write_json
 from .validation import load_pairs, oakd_pairs, oakd_sgbm, photometric_error, score, sgbm_reference
 
 
@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> None:
     if oakd:
         table += [("oakd", "OAK-D photometric", ".2f")]
     print_table([sgbm_row, *rows], table)
-    write_json(args.json, {"machine": machine_info(), "sgbm": sgbm_row, "rows": rows})
+    record = {"machine": machine_info(), "machine_record": machine_record(args.threads), "sgbm": sgbm_row, "rows": rows}
+    write_json(args.json, record)
     if args.montage and oakd:
         scale = 40.0  # px: the OAK-D range, so every panel shares one colour map
         tiles = []

@@ -39,7 +39,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from ltnet.model import LTNet
 from ltnet.precision import bf16_inference_supported
 
-from ._timing import machine_info, measure, print_table, write_json
+from ._timing import machine_info, machine_record, measure, print_table, write_json
 
 SIZES = {"320x640/64": (320, 640, 64), "384x1248/192": (384, 1248, 192)}
 
@@ -90,6 +90,15 @@ def count_flops(model, left, right) -> int:
     return counter.get_total_flops()
 
 
+# The columns every row of both tables has: (key, header, format).
+TIMING_COLUMNS = (
+    ("size", "size", ""),
+    ("threads", "threads", ""),
+    ("config", "configuration", ""),
+    ("median_ms", "median ms", ".1f"),
+    ("min_ms", "min ms", ".1f"),
+    ("max_ms", "max ms", ".1f"),
+)
 FAST_PARTS = ("feature", "decode", "match", "target", "hourglass", "guide", "upsample_weights")
 
 
@@ -214,15 +223,7 @@ def main(argv: list[str] | None = None) -> None:
         print()
         print_table(
             realtime,
-            [
-                ("size", "size", ""),
-                ("threads", "threads", ""),
-                ("config", "configuration", ""),
-                ("median_ms", "median ms", ".1f"),
-                ("min_ms", "min ms", ".1f"),
-                ("max_ms", "max ms", ".1f"),
-                ("x_sgbm", "x SGBM", ".2f"),
-            ],
+            [*TIMING_COLUMNS, ("x_sgbm", "x SGBM", ".2f")],
         )
         for entry in parts:
             cells = ", ".join(f"{name} {ms:.1f}" for name, ms in entry["parts_ms"].items())
@@ -279,12 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     print_table(
         rows,
         [
-            ("size", "size", ""),
-            ("threads", "threads", ""),
-            ("config", "configuration", ""),
-            ("median_ms", "median ms", ".1f"),
-            ("min_ms", "min ms", ".1f"),
-            ("max_ms", "max ms", ".1f"),
+            *TIMING_COLUMNS,
             ("speedup", "speedup vs baseline", ".2f"),
             ("gflops", "GFLOP/s", ".0f"),
             ("first_call_s", "first call s", ".0f"),
@@ -292,7 +288,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     write_json(
         args.json,
-        {"machine": info, "realtime_rows": realtime, "fast_parts": parts, "rows": rows},
+        {
+            "machine": info,
+            "machine_record": machine_record(args.threads),
+            "realtime_rows": realtime,
+            "fast_parts": parts,
+            "rows": rows,
+        },
     )
 
 

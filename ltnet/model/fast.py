@@ -17,9 +17,7 @@ h x w = H/4 x W/4.
 
 from __future__ import annotations
 
-import importlib
 import os
-from types import ModuleType
 from typing import Any
 
 import torch
@@ -29,7 +27,7 @@ import torch.nn.functional as F
 from . import checkpoint as _ckpt
 from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
 from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, TOP_K
-from .inputs import check_pair, peak_mass
+from .inputs import OperatorChoice, check_pair, peak_mass
 from .layers import BasicConv, leaky_relu
 from .upsampling import NEIGHBOURS, context_upsample
 
@@ -66,8 +64,6 @@ GUIDE_CHANNELS = 32  # the upsampling-weight head
 FAST_OUTPUT_NAMES = ("final", "left_low", "right_low", "left_soft", "right_soft")
 FAST_LOSS_WEIGHTS = (1.0, 0.3, 0.3, 0.5, 0.5)
 FAST_LOSS_TARGETS = ("left_full", "left_low", "right_low", "left_low", "right_low")
-
-_OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
 
 
 def _conv(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> BasicConv:
@@ -173,7 +169,7 @@ class VolumeHourglass(nn.Module):
         return self.cost(x4)
 
 
-class FastLTNet(nn.Module):
+class FastLTNet(OperatorChoice, nn.Module):
     """The real-time LTNet: about 3 GFLOP at 320x640 / 64 against the default model's 77.6.
 
     Args:
@@ -235,30 +231,6 @@ class FastLTNet(nn.Module):
         self.upsample_weights = nn.Conv2d(GUIDE_CHANNELS, NEIGHBOURS * COST_SCALE * COST_SCALE, 1)
 
     # -- configuration -------------------------------------------------------------------------
-
-    @property
-    def reference_ops(self) -> bool:
-        """Whether the plain-torch operators are used instead of the native kernels."""
-        return self._reference_ops
-
-    @reference_ops.setter
-    def reference_ops(self, value: bool) -> None:
-        self._ops = importlib.import_module(_OPS_MODULES[bool(value)])
-        self._reference_ops = bool(value)
-
-    @property
-    def ops(self) -> ModuleType:
-        """The operator namespace: ``ltnet.ops`` or ``ltnet.ops.reference``."""
-        return self._ops
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
-        state.pop("_ops", None)  # a module cannot be pickled: re-imported on restore
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        super().__setstate__(state)
-        self._ops = importlib.import_module(_OPS_MODULES[self._reference_ops])
 
     @property
     def num_bins(self) -> int:

@@ -1,15 +1,65 @@
-"""What both networks check and derive from their inputs and cost volumes.
+"""What both networks share: the choice of operator namespace, the pair check, the peak mass.
 
 Shape letters: B batch, D disparity bins, H x W image, h x w the cost volume's map.
 """
 
 from __future__ import annotations
 
+import importlib
+from types import ModuleType
+from typing import Any
+
 import torch
 
 from .constants import SIZE_MULTIPLE, TOP_K
 
-__all__ = ["check_pair", "peak_mass"]
+__all__ = ["OperatorChoice", "import_ops", "check_pair", "peak_mass"]
+
+
+_OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
+
+
+def import_ops(reference: bool, who: str = "LTNet") -> ModuleType:
+    """``ltnet.ops`` (native kernels) or ``ltnet.ops.reference`` (plain torch), with a message
+    that says what to do when the kernels are not built."""
+    name = _OPS_MODULES[bool(reference)]
+    try:
+        return importlib.import_module(name)
+    except ImportError as error:
+        raise ImportError(
+            f"{who}: cannot import {name} ({error}); build the native kernels or pass reference_ops=True"
+        ) from error
+
+
+class OperatorChoice:
+    """Mixin of a network whose cost-volume operators are called through a namespace chosen at
+    construction (``self.reference_ops = ...``): :attr:`ops` and :attr:`reference_ops`, and
+    pickling / deep copies, which a module object does not survive (its name is kept instead)."""
+
+    @property
+    def ops(self) -> ModuleType:
+        """The operator namespace: ``ltnet.ops`` or ``ltnet.ops.reference``."""
+        return self._ops
+
+    @property
+    def reference_ops(self) -> bool:
+        """Whether the plain-torch operators are used instead of the native kernels."""
+        return self._reference_ops
+
+    @reference_ops.setter
+    def reference_ops(self, value: bool) -> None:
+        # Resolved once here rather than per call, so forward has no import machinery to trace.
+        self._ops = import_ops(bool(value), type(self).__name__)
+        self._reference_ops = bool(value)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
+        state.pop("_ops", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        super().__setstate__(state)
+        self._ops = import_ops(self._reference_ops, type(self).__name__)
 
 
 def check_pair(who: str, left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:

@@ -9,9 +9,7 @@ Shape letters: B batch, C channels, D disparity bins, H x W image; h x w = H/4 x
 
 from __future__ import annotations
 
-import importlib
 import os
-from types import ModuleType
 from typing import Any
 
 import torch
@@ -29,7 +27,7 @@ from .cost_volume import (
     make_target_layers,
     make_volume_agg,
 )
-from .inputs import check_pair, peak_mass
+from .inputs import OperatorChoice, check_pair, peak_mass
 from .layers import UP_KERNEL, UP_PADDING, UP_STRIDE, BasicConv
 from .refinement import LeftRightRefinement, StereoDRNetRefinement
 from .upsampling import context_upsample, make_spx, make_spx_2, make_spx_4
@@ -43,20 +41,8 @@ FEATURE_4_CHANNELS = UP_CHANNELS[0] + STEM_4_CHANNELS
 # Channels of the hourglass volumes feeding the training heads: 1/8 and 1/16.
 HEAD_8_CHANNELS, HEAD_16_CHANNELS = 2 * VOLUME_CHANNELS, 4 * VOLUME_CHANNELS
 
-_OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
 
-
-def _import_ops(reference: bool) -> ModuleType:
-    name = _OPS_MODULES[reference]
-    try:
-        return importlib.import_module(name)
-    except ImportError as error:
-        raise ImportError(
-            f"LTNet: cannot import {name} ({error}); build the native kernels or pass reference_ops=True"
-        ) from error
-
-
-class LTNet(nn.Module):
+class LTNet(OperatorChoice, nn.Module):
     """LTNet: MobileNetV2 features, Geometry Target Volumes, shared hourglass, LRR, superpixel
     upsampling and StereoDRNet refinement.
 
@@ -123,33 +109,6 @@ class LTNet(nn.Module):
         )
 
     # -- configuration -------------------------------------------------------------------------
-
-    @property
-    def ops(self) -> ModuleType:
-        """The operator namespace: ``ltnet.ops`` or ``ltnet.ops.reference``."""
-        return self._ops
-
-    @property
-    def reference_ops(self) -> bool:
-        """Whether the plain-torch operators are used instead of the native kernels."""
-        return self._reference_ops
-
-    @reference_ops.setter
-    def reference_ops(self, value: bool) -> None:
-        # Resolved once here rather than per call, so forward has no import machinery to trace.
-        self._ops = _import_ops(bool(value))
-        self._reference_ops = bool(value)
-
-    def __getstate__(self) -> dict[str, Any]:
-        # A Python module cannot be pickled or deep-copied: keep its name, re-import on restore.
-        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__
-        state = dict(state)
-        state.pop("_ops", None)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        super().__setstate__(state)
-        self._ops = _import_ops(self._reference_ops)
 
     @property
     def warp_rounding(self) -> str:
