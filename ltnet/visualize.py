@@ -17,6 +17,7 @@ from ._types import PathLike
 
 __all__ = [
     "COLOR_PERCENTILE",
+    "check_disparity",
     "colorize_disparity",
     "write_disparity_png",
     "write_ply",
@@ -31,7 +32,8 @@ DEFAULT_COLORMAP = cv2.COLORMAP_TURBO
 _UINT8_MAX = 255
 
 
-def _check_disparity(fn: str, disp: np.ndarray) -> np.ndarray:
+def check_disparity(fn: str, disp: np.ndarray) -> np.ndarray:
+    """``disp`` as a float32 (H, W) array, or an error naming ``fn`` (not 2-D, empty, not real numbers)."""
     disp = np.asarray(disp)
     if disp.ndim != 2 or disp.size == 0:
         raise ValueError(f"{fn}: disp must be a non-empty (H, W) array, got shape {disp.shape}")
@@ -60,7 +62,7 @@ def colorize_disparity(
     Returns:
         (H, W, 3) uint8 RGB.
     """
-    disp = _check_disparity("colorize_disparity", disp)
+    disp = check_disparity("colorize_disparity", disp)
     finite = np.isfinite(disp)
     if vmax is None:
         vmax = float(np.percentile(disp[finite], percentile)) if finite.any() else 1.0

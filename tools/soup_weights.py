@@ -2,7 +2,7 @@
 
     python tools/soup_weights.py runs/soup.pt runs/ft_a/final.pt runs/ft_b/final.pt ...
 
-Each input is a file ``LTNet.save`` wrote (EMA snapshots ema_step_<N>.pt, final.pt); the output
+Each input is a file ``model.save`` wrote (EMA snapshots ema_step_<N>.pt, final.pt); the output
 is one as well, with the first input's max_disp and warp rounding. Score it with
 ``python -m bench.checkpoints`` like any snapshot (docs/default_weights.md, "Soups").
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from ltnet.model import LTNet
+from ltnet.model.loading import load_saved
 from ltnet.train.averaging import average_weights
 
 
@@ -20,7 +20,7 @@ def main() -> None:
     parser.add_argument("out", help="the averaged weights file to write")
     parser.add_argument("inputs", nargs="+", help="two or more LTNet weights files")
     args = parser.parse_args()
-    models = [LTNet.load(path) for path in args.inputs]
+    models = [load_saved(path) for path in args.inputs]
     if len({(m.max_disp, m.warp_rounding) for m in models}) > 1:
         parser.error("the inputs differ in max_disp or warp rounding")
     average_weights(models).save(args.out)

@@ -84,7 +84,7 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per :class:`~ltnet.train.config.AdaptConfig` field, its default the field's."""
     for field in dataclasses.fields(AdaptConfig):
         if field.name == "max_disp":
-            add_max_disp(parser, field.default)
+            add_max_disp(parser, field.default, any_value=True, clipped=False)
         elif field.name == "precision":
             add_precision(parser, field.default, training=True)
         else:
@@ -99,7 +99,7 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
 
 def run_adapt(args: argparse.Namespace) -> int:
     """Handler of ``ltnet adapt``."""
-    from ..train.adapt import adapt_to_folder
+    from ..train.adapt_folder import adapt_to_folder
 
     if args.weights is not None and not Path(args.weights).is_file():
         raise FileNotFoundError(f"--weights: no such file: {args.weights}")

@@ -48,7 +48,7 @@ def add_cross_validate_parser(subparsers: argparse._SubParsersAction) -> argpars
 
 def run_cross_validate(args: argparse.Namespace) -> int:
     """Handler of ``ltnet cross-validate``."""
-    from ..train.evaluate import cross_validate
+    from ..train.cross_validate import cross_validate
 
     file_distill = load_toml(args.config).get("distill", {}) if getattr(args, "config", None) else {}
     wants_distill = bool(

@@ -31,6 +31,7 @@ from .._types import PathLike
 
 __all__ = [
     "DataFormatError",
+    "existing_file",
     "KITTI_DISP_SCALE",
     "USVINLAND_DISP_MAX",
     "read_image",
@@ -61,7 +62,8 @@ class DataFormatError(ValueError):
     """A data file exists but is not in the format its reader expects (message names the file)."""
 
 
-def _existing(fn: str, path: PathLike) -> Path:
+def existing_file(fn: str, path: PathLike) -> Path:
+    """``path`` as a Path when it is a file; else FileNotFoundError naming ``fn`` and the path."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{fn}: no such file: {path}")
@@ -69,7 +71,7 @@ def _existing(fn: str, path: PathLike) -> Path:
 
 
 def _imread(fn: str, path: PathLike, flags: int) -> np.ndarray:
-    path = _existing(fn, path)
+    path = existing_file(fn, path)
     # cv2.imread cannot open non-ASCII paths on every platform; imdecode of the bytes can.
     data = np.fromfile(str(path), dtype=np.uint8)
     image = cv2.imdecode(data, flags) if data.size else None
@@ -167,7 +169,7 @@ def read_pfm(path: PathLike) -> np.ndarray:
         (H, W) float32 for a grey ('Pf') file, (H, W, 3) float32 for a colour ('PF') file, rows top
         to bottom.
     """
-    path = _existing("read_pfm", path)
+    path = existing_file("read_pfm", path)
     raw = path.read_bytes()
     channels, width, height, scale, offset = _pfm_header("read_pfm", path, raw)
     count = width * height * channels
@@ -317,7 +319,7 @@ def read_spring_disparity(path: PathLike, subsample: bool = True) -> tuple[np.nd
         (disp, valid): (H, W) float32 pixels (0 where invalid) and (H, W) bool, invalid where NaN
         or infinite.
     """
-    path = _existing("read_spring_disparity", path)
+    path = existing_file("read_spring_disparity", path)
     h5py = _h5py("read_spring_disparity")
     try:
         with h5py.File(path, "r") as file:
@@ -407,7 +409,7 @@ def read_disparity(path: PathLike, png_scale: float | None = None) -> tuple[np.n
             png_scale = 1.0 / KITTI_DISP_SCALE if raw.dtype == np.uint16 else 1.0
         return raw.astype(np.float32) * np.float32(png_scale), raw > 0
     elif suffix == ".npy":
-        _existing("read_disparity", path)
+        existing_file("read_disparity", path)
         try:
             disp = np.load(path, allow_pickle=False)
         except ValueError as error:

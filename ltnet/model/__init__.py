@@ -13,6 +13,8 @@ from .._lazy import lazy_exports
 _EXPORTS = {
     "LTNet": ".ltnet",
     "load_model": ".loading",
+    "load_published": ".loading",
+    "load_saved": ".loading",
     "load_weights_into": ".loading",
     "default_weights_available": ".loading",
     "NoDefaultWeightsWarning": ".loading",

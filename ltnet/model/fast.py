@@ -24,6 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .._version import __version__
 from . import checkpoint as _ckpt
 from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
 from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, TOP_K
@@ -58,7 +59,7 @@ TARGET_CHANNELS = 4  # GTV channels: target features per disparity
 HOURGLASS_CHANNELS = (32, 48, 64)
 GUIDE_CHANNELS = 32  # the upsampling-weight head
 # Train-mode outputs, their loss weights and the ground truth each is compared with (see
-# ltnet.train.losses.LTNetLoss): the final disparity, both views' 1/4 top-k disparities x4, and
+# ltnet.losses.LTNetLoss): the final disparity, both views' 1/4 top-k disparities x4, and
 # both views' soft-argmin over all bins x4. Top-k passes gradient to two bins only, which from a
 # random start cannot raise the right bin; the full soft-argmin reaches every bin (docs/realtime.md).
 FAST_OUTPUT_NAMES = ("final", "left_low", "right_low", "left_soft", "right_soft")
@@ -334,8 +335,6 @@ class FastLTNet(OperatorChoice, nn.Module):
 
     def metadata(self) -> dict[str, Any]:
         """What :func:`ltnet.model.loading.load_model` needs to rebuild this model."""
-        from .. import __version__
-
         return {"model": FAST_MODEL, "max_disp": self.max_disp, "features": self.features, "ltnet_version": __version__}
 
     def save(self, path: str | os.PathLike) -> None:

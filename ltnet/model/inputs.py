@@ -1,4 +1,5 @@
-"""What both networks share: the choice of operator namespace, the pair check, the peak mass.
+"""What both networks share: the choice of operator namespace, the network's input for a pair
+(normalised and padded), the pair check, the peak mass.
 
 Shape letters: B batch, D disparity bins, H x W image, h x w the cost volume's map.
 """
@@ -11,9 +12,9 @@ from typing import Any
 
 import torch
 
-from .constants import SIZE_MULTIPLE, TOP_K
+from .constants import IMAGENET_MEAN, IMAGENET_STD, SIZE_MULTIPLE, TOP_K, pad_to_network
 
-__all__ = ["OperatorChoice", "import_ops", "check_pair", "peak_mass"]
+__all__ = ["OperatorChoice", "import_ops", "prepare_pair", "check_pair", "peak_mass"]
 
 
 _OPS_MODULES = {False: "ltnet.ops", True: "ltnet.ops.reference"}
@@ -60,6 +61,23 @@ class OperatorChoice:
     def __setstate__(self, state: dict[str, Any]) -> None:
         super().__setstate__(state)
         self._ops = import_ops(self._reference_ops, type(self).__name__)
+
+
+def prepare_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The network's input for a pair: ImageNet-normalised, padded right and bottom by
+    replicating the border (what :meth:`ltnet.inference.StereoMatcher.compute` feeds it).
+
+    Args:
+        left: (B, 3, H, W) RGB in [0, 1].
+        right: (B, 3, H, W) RGB in [0, 1].
+        max_disp: the network's range, pixels (the padded width is at least this).
+
+    Returns:
+        (left, right), each (B, 3, Hp, Wp) float32, Hp and Wp multiples of 32.
+    """
+    mean = torch.tensor(IMAGENET_MEAN, device=left.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=left.device).view(1, 3, 1, 1)
+    return tuple(pad_to_network((image.float() - mean) / std, max_disp) for image in (left, right))
 
 
 def check_pair(who: str, left: torch.Tensor, right: torch.Tensor, max_disp: int) -> None:

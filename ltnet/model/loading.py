@@ -1,8 +1,9 @@
 """The one door to a trained network: :func:`load_model` builds an LTNet from any checkpoint kind.
 
 Every caller goes through here: :class:`~ltnet.inference.StereoMatcher`, the trainer's
-``--init-weights``, evaluation, export, the CLI, and :meth:`LTNet.load` /
-:meth:`LTNet.from_official`. Files are opened by :func:`ltnet.model.checkpoint.load_file`.
+``--init-weights``, evaluation, export and the CLI. :func:`load_published` (a checkpoint of the
+published implementation) and :func:`load_saved` (a file ``model.save`` wrote, at its own range)
+are the two narrower doors. Files are opened by :func:`ltnet.model.checkpoint.load_file`.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ __all__ = [
     "PreliminaryWeightsWarning",
     "default_weights_available",
     "load_model",
+    "load_published",
+    "load_saved",
     "load_weights_into",
 ]
 
@@ -170,7 +173,7 @@ def load_model(
     if kind == "ltnet" and not ours:
         raise ValueError(
             f"{what}: {where} has no LTNet metadata; for a published checkpoint use "
-            "LTNet.from_official(path, max_disp=...)"
+            "ltnet.model.load_published(path, max_disp=...)"
         )
     if kind == "published":
         ours = False
@@ -180,6 +183,54 @@ def load_model(
     ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
     model.load_state_dict(state_dict)
     return model.eval()
+
+
+def load_published(
+    source: ckpt.PathOrStateDict,
+    max_disp: int = DEFAULT_MAX_DISP,
+    warp_rounding: str = PUBLISHED_WARP_ROUNDING,
+    reference_ops: bool = False,
+) -> LTNet:
+    """An LTNet from a checkpoint of the published implementation, in training mode (as a new
+    module is; ``.eval()`` for inference).
+
+    The published model's max_disp is not stored in its state_dict: pass the value it was
+    trained with. ``warp_rounding="floor"`` reproduces the published warp's truncation.
+
+    Args:
+        source: a path or a loaded object: a state_dict, ``{"model": ...}`` or
+            ``{"state_dict": ...}``, keys optionally prefixed with ``module.``.
+        max_disp: as in :class:`~ltnet.model.ltnet.LTNet`. Default: 192.
+        warp_rounding: as in :class:`~ltnet.model.ltnet.LTNet`. Default: "floor".
+        reference_ops: as in :class:`~ltnet.model.ltnet.LTNet`. Default: False.
+
+    Raises:
+        KeyError: keys missing, unexpected, or of other shapes (all named in the message).
+    """
+    what = "load_published"
+    return load_model(
+        source, max_disp=max_disp, warp_rounding=warp_rounding, reference_ops=reference_ops, kind="published", what=what
+    ).train()
+
+
+def load_saved(path: str | os.PathLike, reference_ops: bool = False) -> torch.nn.Module:
+    """Rebuild a network that ``model.save(path)`` wrote (LTNet or the fast model), with the
+    range and warp rounding it was saved with, in training mode as a new module is.
+
+    Raises:
+        ValueError: the file has no ltnet metadata (a published file: :func:`load_published`).
+    """
+    what = "load_saved"
+    checkpoint = ckpt.load_file(path, what)
+    _, metadata = ckpt.read_checkpoint(checkpoint)
+    if "max_disp" not in metadata:
+        raise ValueError(
+            f"{what}: {os.fspath(path)} has no ltnet metadata; for a published checkpoint use "
+            "ltnet.model.load_published(path, max_disp=...)"
+        )
+    return load_model(
+        checkpoint, max_disp=int(metadata["max_disp"]), reference_ops=reference_ops, kind="ltnet", what=what
+    ).train()
 
 
 def _check_fast_range(trained: int, max_disp: int, what: str) -> None:

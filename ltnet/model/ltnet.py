@@ -1,7 +1,7 @@
 """The LTNet stereo network (Zhou et al.), laid out as the published implementation.
 
 Submodules carry the published names, so a published state_dict loads 1:1
-(:meth:`LTNet.from_official`). The four cost-volume operators are called through a namespace
+(:func:`ltnet.model.loading.load_published`). The four cost-volume operators are called through a namespace
 chosen at construction: ``ltnet.ops`` (native kernels) or ``ltnet.ops.reference`` (plain torch).
 
 Shape letters: B batch, C channels, D disparity bins, H x W image; h x w = H/4 x W/4.
@@ -15,6 +15,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from .._version import __version__
 from . import checkpoint as _ckpt
 from .aggregation import HourglassFusion
 from .backbone import UP_CHANNELS, FeatureUp, LTNetFeature, make_image_stem
@@ -227,7 +228,7 @@ class LTNet(OperatorChoice, nn.Module):
         """The final left disparity together with the 1/4-resolution disparities of both views.
 
         For self-supervised losses that need the right view's disparity too (test-time
-        adaptation, :mod:`ltnet.train.adapt`). Runs the same computation as :meth:`forward`
+        adaptation, :mod:`ltnet.adapt`). Runs the same computation as :meth:`forward`
         (``disp`` is bit-identical to its eval output) without the training heads, in either
         mode; in train mode BatchNorm updates its running statistics as usual.
 
@@ -258,79 +259,11 @@ class LTNet(OperatorChoice, nn.Module):
 
     # -- checkpoints ---------------------------------------------------------------------------
 
-    def load_official_state_dict(self, source: _ckpt.PathOrStateDict) -> None:
-        """Load a published state_dict (path or object) into this model; strict on keys and shapes."""
-        state_dict, _ = _ckpt.read_checkpoint(source)
-        _ckpt.check_state_dict_keys(self.state_dict(), state_dict, "LTNet.from_official")
-        self.load_state_dict(state_dict)
-
-    @classmethod
-    def from_official(
-        cls,
-        state_dict_or_path: _ckpt.PathOrStateDict,
-        max_disp: int = DEFAULT_MAX_DISP,
-        warp_rounding: str = "floor",
-        reference_ops: bool = False,
-    ) -> LTNet:
-        """Build an LTNet from a checkpoint of the published implementation (through
-        :func:`ltnet.model.loading.load_model`); the model is returned in training mode, as a new
-        module is.
-
-        The published model's max_disp is not stored in its state_dict: pass the value it was
-        trained with. ``warp_rounding="floor"`` reproduces the published warp's truncation.
-
-        Args:
-            state_dict_or_path: a path or a loaded object: a state_dict, ``{"model": ...}`` or
-                ``{"state_dict": ...}``, keys optionally prefixed with ``module.``.
-            max_disp: as in :class:`LTNet`. Default: 192.
-            warp_rounding: as in :class:`LTNet`. Default: "floor".
-            reference_ops: as in :class:`LTNet`. Default: False.
-
-        Raises:
-            KeyError: keys missing, unexpected, or of other shapes (all named in the message).
-        """
-        from .loading import load_model
-
-        return load_model(
-            state_dict_or_path,
-            max_disp=max_disp,
-            warp_rounding=warp_rounding,
-            reference_ops=reference_ops,
-            kind="published",
-            what="LTNet.from_official",
-        ).train()
-
     def metadata(self) -> dict[str, Any]:
-        """What :meth:`load` needs to rebuild this model: max_disp, warp_rounding, ltnet version."""
-        import ltnet
-
-        return {
-            "max_disp": self.max_disp,
-            "warp_rounding": self.warp_rounding,
-            "ltnet_version": getattr(ltnet, "__version__", "unknown"),
-        }
+        """What :func:`~ltnet.model.loading.load_saved` needs to rebuild this model: max_disp,
+        warp_rounding, ltnet version."""
+        return {"max_disp": self.max_disp, "warp_rounding": self.warp_rounding, "ltnet_version": __version__}
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""
         _ckpt.write_checkpoint(path, self.state_dict(), self.metadata())
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, reference_ops: bool = False) -> LTNet:
-        """Rebuild a model written by :meth:`save` (through :func:`ltnet.model.loading.load_model`,
-        with the max_disp and warp rounding it was saved with), in training mode as a new module is.
-
-        Raises:
-            ValueError: the file has no LTNet metadata (use :meth:`from_official` for published files).
-        """
-        from .loading import load_model
-
-        checkpoint = _ckpt.load_file(path, "LTNet.load")
-        _, metadata = _ckpt.read_checkpoint(checkpoint)
-        if "max_disp" not in metadata:
-            raise ValueError(
-                f"LTNet.load: {os.fspath(path)} has no LTNet metadata; for a published checkpoint use "
-                "LTNet.from_official(path, max_disp=...)"
-            )
-        return load_model(
-            checkpoint, max_disp=int(metadata["max_disp"]), reference_ops=reference_ops, kind="ltnet", what="LTNet.load"
-        ).train()

@@ -4,7 +4,7 @@ and the two-stage distillation.
 Submodules:
 
 - :mod:`~ltnet.train.config`: :class:`TrainConfig` / :class:`DistillConfig`, TOML files;
-- :mod:`~ltnet.train.losses`: :class:`LTNetLoss`, the paper's loss;
+- :class:`LTNetLoss`, the paper's loss (defined in :mod:`ltnet.losses`);
 - :mod:`~ltnet.train.trainer`: :class:`Trainer` (Adam, the loop, DDP, signals) and :func:`build_model`;
 - :mod:`~ltnet.train.objectives`: what the trainer minimises (:class:`SupervisedObjective`);
 - :mod:`~ltnet.train.scorers`: how it validates and keeps ``best.pt`` (:class:`DisparityScorer`);
@@ -13,7 +13,8 @@ Submodules:
 - :mod:`~ltnet.train.schedules`: learning-rate schedules;
 - :mod:`~ltnet.train.checkpoints`: the checkpoint files, their format, resuming;
 - :mod:`~ltnet.train.run_log`: ``log.csv``, ``val.csv``, JSON files, progress bar, TensorBoard;
-- :mod:`~ltnet.train.evaluate`: evaluation and k-fold cross-validation;
+- :mod:`~ltnet.train.evaluate`: evaluation; :mod:`~ltnet.train.cross_validate`: k-fold cross-validation;
+- :mod:`~ltnet.train.validation`: the validation pairs and the score that choose the shipped weights;
 - :mod:`~ltnet.train.distill`: teacher labels and the two-stage distillation;
 - :mod:`~ltnet.train.commands`: the old home of the ``ltnet train / evaluate / distill /
   teacher-labels / cross-validate / adapt`` commands, now :mod:`ltnet.cli` (one module per command);
@@ -34,9 +35,9 @@ _EXPORTS = {
     "DistillConfig": ".config",
     "make_config": ".config",
     "make_distill_config": ".config",
-    "LTNetLoss": ".losses",
-    "LOSS_WEIGHTS": ".losses",
-    "OUTPUT_NAMES": ".losses",
+    "LTNetLoss": "ltnet.losses.supervised",
+    "LOSS_WEIGHTS": "ltnet.losses.supervised",
+    "OUTPUT_NAMES": "ltnet.losses.supervised",
     "Trainer": ".trainer",
     "build_model": ".trainer",
     "Objective": ".objectives",
@@ -44,13 +45,13 @@ _EXPORTS = {
     "Scorer": ".scorers",
     "DisparityScorer": ".scorers",
     "EvaluationResult": ".evaluate",
-    "CrossValidationResult": ".evaluate",
+    "CrossValidationResult": ".cross_validate",
     "evaluate_model": ".evaluate",
-    "cross_validate": ".evaluate",
+    "cross_validate": ".cross_validate",
     "TeacherLabelDataset": ".distill",
     "generate_teacher_labels": ".distill",
     "make_teacher": ".distill",
-    "sgbm_disparity": ".distill",
+    "sgbm_disparity": "ltnet.sgbm",
     "run_distillation": ".distill",
 }
 

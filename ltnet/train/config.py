@@ -357,7 +357,7 @@ class DistillConfig:
 
 @dataclass(frozen=True)
 class AdaptConfig:
-    """The options of ``ltnet adapt`` (:func:`ltnet.train.adapt.adapt_to_folder`): self-supervised
+    """The options of ``ltnet adapt`` (:func:`ltnet.train.adapt_folder.adapt_to_folder`): self-supervised
     fine-tuning on a folder of unlabelled pairs. Their one home (the CLI's defaults and the
     function's come from here).
 
@@ -366,7 +366,8 @@ class AdaptConfig:
         lr: Adam's learning rate (the network in eval mode: BatchNorm statistics stay).
         batch_size: pairs per step.
         crop: (h, w) training crop, shrunk to the images when they are smaller.
-        max_disp: the network's disparity range.
+        max_disp: the disparity range, any N >= 1 (as ``ltnet predict`` takes it); the network
+            adapts at the next multiple of 32, its weights do not depend on the range.
         held_out: the fraction of the pairs held out to choose the weights (at least one pair).
         val_every: score the held-out pairs every N steps.
         patience: stop after N scores in a row without a better one (0: never).
@@ -402,7 +403,8 @@ class AdaptConfig:
             raise ValueError(f"--weight-change-penalty must be >= 0, got {self.weight_change_penalty}")
         if self.precision not in PRECISION_CHOICES:
             raise ValueError(f"--precision must be one of {', '.join(PRECISION_CHOICES)}, got {self.precision!r}")
-        _positive_multiple("max-disp", self.max_disp, DISP_MULTIPLE)
+        if isinstance(self.max_disp, bool) or not isinstance(self.max_disp, int) or self.max_disp < 1:
+            raise ValueError(f"--max-disp must be a positive int (pixels), got {self.max_disp!r}")
         for value in self.crop:
             _positive_multiple("crop", value, SIZE_MULTIPLE)
 

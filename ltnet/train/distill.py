@@ -35,16 +35,15 @@ import torch
 from torch.utils.data import Dataset
 
 from ltnet.model.constants import DEFAULT_MAX_DISP
+from ltnet.sgbm import sgbm_disparity
 
 from .config import DistillConfig, TrainConfig
 
 __all__ = [
     "LABEL_SUFFIXES",
-    "SGBM_BLOCK_SIZE",
     "TeacherLabelDataset",
     "label_path",
     "find_label",
-    "sgbm_disparity",
     "make_teacher",
     "generate_teacher_labels",
     "run_distillation",
@@ -52,15 +51,6 @@ __all__ = [
 
 # Label file kinds looked for, in this order; labels are written as PFM (inf = no label).
 LABEL_SUFFIXES = (".pfm", ".npy", ".png")
-# StereoSGBM as measured in DESIGN section 5: 3-way, block 5, P1 / P2 = 8 / 32 x 3 x block^2.
-SGBM_BLOCK_SIZE = 5
-SGBM_P1_FACTOR, SGBM_P2_FACTOR = 8, 32
-SGBM_UNIQUENESS = 10
-SGBM_SPECKLE_WINDOW, SGBM_SPECKLE_RANGE = 100, 2
-# OpenCV returns disparities in 1/16 pixels and needs numDisparities in multiples of 16.
-SGBM_SUBPIXEL = 16.0
-# Left-right check: a left disparity is kept when the right view's, at its match, differs by at most this.
-LR_CHECK_PX = 1.0
 
 
 def _safe_relative(name: str) -> PurePosixPath:
@@ -181,64 +171,6 @@ class TeacherLabelDataset(Dataset):
 
 
 # ---------------------------------------------------------------------------- teachers
-
-
-def _to_uint8(image: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
-
-
-def sgbm_disparity(
-    left: np.ndarray,
-    right: np.ndarray,
-    max_disp: int,
-    block_size: int = SGBM_BLOCK_SIZE,
-    lr_check: float | None = LR_CHECK_PX,
-) -> np.ndarray:
-    """OpenCV StereoSGBM (3-way) disparity with an optional left-right consistency check.
-
-    The right view's disparity comes from the same matcher on the mirrored pair; a left pixel
-    keeps its disparity d when the right view's at round(x - d) agrees within ``lr_check``.
-
-    Args:
-        left, right: (H, W, 3) float RGB in [0, 1] (or uint8).
-        max_disp: the search range in pixels (rounded up to a multiple of 16).
-        block_size: SGBM's matching block (odd). Default: 5.
-        lr_check: tolerance of the left-right check in pixels; None skips the check.
-
-    Returns:
-        (H, W) float32 left disparity in pixels, ``inf`` where SGBM or the check fails.
-    """
-    import cv2
-
-    left8 = left if left.dtype == np.uint8 else _to_uint8(left)
-    right8 = right if right.dtype == np.uint8 else _to_uint8(right)
-    num = int(-(-max_disp // 16) * 16)
-    channels = left8.shape[2] if left8.ndim == 3 else 1
-    matcher = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=num,
-        blockSize=block_size,
-        P1=SGBM_P1_FACTOR * channels * block_size**2,
-        P2=SGBM_P2_FACTOR * channels * block_size**2,
-        uniquenessRatio=SGBM_UNIQUENESS,
-        speckleWindowSize=SGBM_SPECKLE_WINDOW,
-        speckleRange=SGBM_SPECKLE_RANGE,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-    disp_left = matcher.compute(left8, right8).astype(np.float32) / SGBM_SUBPIXEL
-    known = disp_left >= 0  # OpenCV marks failures with (minDisparity - 1)
-    if lr_check is not None:
-        # Mirrored, the right image is a left view with positive disparities.
-        mirrored = matcher.compute(np.ascontiguousarray(right8[:, ::-1]), np.ascontiguousarray(left8[:, ::-1]))
-        disp_right = mirrored[:, ::-1].astype(np.float32) / SGBM_SUBPIXEL
-        H, W = disp_left.shape
-        columns = np.arange(W, dtype=np.float32)[None, :]
-        target = np.rint(columns - disp_left).astype(np.int64)
-        inside = known & (target >= 0) & (target < W)
-        rows = np.broadcast_to(np.arange(H)[:, None], (H, W))
-        matched = disp_right[rows, np.clip(target, 0, W - 1)]
-        known = inside & (matched >= 0) & (np.abs(matched - disp_left) <= lr_check)
-    return np.where(known, disp_left, np.float32(np.inf)).astype(np.float32)
 
 
 def make_teacher(

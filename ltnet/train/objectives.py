@@ -41,10 +41,10 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from ltnet.losses.supervised import OUTPUT_NAMES, SMOOTH_L1_BETA, LTNetLoss
 from ltnet.precision import PRECISION_CHOICES, autocast_precision
 
 from .config import TrainConfig
-from .losses import OUTPUT_NAMES, SMOOTH_L1_BETA, LTNetLoss
 
 __all__ = ["Objective", "SupervisedObjective", "SelfSupervisedObjective", "SUPERVISION_KEYS", "model_device"]
 
@@ -81,7 +81,7 @@ class Objective:
 
 
 class SupervisedObjective(Objective):
-    """LTNet's supervised training loss (:class:`~ltnet.train.losses.LTNetLoss`) on the batch's
+    """LTNet's supervised training loss (:class:`~ltnet.losses.supervised.LTNetLoss`) on the batch's
     ground truth: the trainer's default.
 
     The model runs in train mode on ``batch["left"]``, ``batch["right"]`` ((B, 3, H, W),
@@ -96,7 +96,7 @@ class SupervisedObjective(Objective):
             (:func:`ltnet.precision.autocast_precision`).
         beta: the smooth-L1 loss's quadratic-to-linear point, pixels (the paper's 1.0).
 
-    Components: the six weighted terms (:data:`~ltnet.train.losses.OUTPUT_NAMES`) and ``epe``
+    Components: the six weighted terms (:data:`~ltnet.losses.supervised.OUTPUT_NAMES`) and ``epe``
     of the final output (also on the progress bar).
     """
 
@@ -152,7 +152,7 @@ class SupervisedObjective(Objective):
 
 class SelfSupervisedObjective(Objective):
     """Self-supervised adaptation on unlabelled pairs: the photometric loss of
-    :class:`~ltnet.train.photometric.SelfSupervisedLoss` (each view rebuilt from the other at
+    :class:`~ltnet.losses.photometric.SelfSupervisedLoss` (each view rebuilt from the other at
     the network's disparities), optionally pulled towards the starting weights.
 
     The model runs in eval mode (BatchNorm statistics frozen: a few hundred real pairs are too few
@@ -164,7 +164,7 @@ class SelfSupervisedObjective(Objective):
 
     Args:
         max_disp: the network's disparity range (the padded width is at least this).
-        loss: the loss. Default: :func:`ltnet.train.adapt.default_loss` without anchors.
+        loss: the loss. Default: :func:`ltnet.adapt.default_loss` without anchors.
         precision: "fp32", "bf16" for the forward pass under bfloat16 autocast, or "auto" (bf16
             where the device runs it natively).
         start: the parameters to pull towards (``weight_change_penalty * sum((w - w0)^2)``),
@@ -187,7 +187,7 @@ class SelfSupervisedObjective(Objective):
         start: list[torch.Tensor] | None = None,
         weight_change_penalty: float = 0.0,
     ) -> None:
-        from .photometric import SelfSupervisedLoss
+        from ltnet.losses.photometric import SelfSupervisedLoss
 
         if precision not in PRECISION_CHOICES:
             raise ValueError(
@@ -210,8 +210,7 @@ class SelfSupervisedObjective(Objective):
         import torch.nn.functional as F
 
         from ltnet.model.constants import COST_SCALE
-
-        from .adapt import prepare_pair
+        from ltnet.model.inputs import prepare_pair
 
         network = getattr(model, "module", model)
         height, width = left.shape[-2:]

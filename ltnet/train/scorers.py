@@ -113,7 +113,7 @@ class PhotometricScorer(Scorer):
 
     @torch.no_grad()
     def __call__(self, model: nn.Module, dataset: Dataset, device: torch.device) -> dict[str, Any]:
-        from .photometric import masked_mean, photometric_error, reconstruct
+        from ltnet.losses.photometric import masked_mean, photometric_error, reconstruct
 
         loss = self.objective.loss
         model.eval()

@@ -30,6 +30,7 @@ import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset
 
+from ltnet._version import __version__
 from ltnet.model.optimize import to_channels_last
 
 from . import checkpoints as ckpt
@@ -488,8 +489,6 @@ class Trainer:
         return summary
 
     def _run_info(self) -> dict[str, Any]:
-        import ltnet
-
         return {
             "config": self.config.to_dict(),
             "world_size": self.dist.world_size,
@@ -499,7 +498,7 @@ class Trainer:
             "steps_per_epoch": self.steps_per_epoch,
             "total_steps": self.total_steps,
             "torch": torch.__version__,
-            "ltnet": getattr(ltnet, "__version__", "unknown"),
+            "ltnet": __version__,
         }
 
     def close(self) -> None:

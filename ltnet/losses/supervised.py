@@ -1,4 +1,4 @@
-"""LTNet's training loss (DESIGN section 3, the paper's L_B + L_I).
+"""LTNet's training loss (the paper's L_B + L_I; docs/training.md).
 
 The train-mode network returns six predictions, all in full-resolution pixels::
 

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from ltnet.model.layers import grid_sample_border
 
-from .losses import SMOOTH_L1_BETA, smooth_l1
+from .supervised import SMOOTH_L1_BETA, smooth_l1
 
 __all__ = [
     "VIEWS",
@@ -528,7 +528,7 @@ def anchor_loss(disp: torch.Tensor, anchor: torch.Tensor, beta: float = SMOOTH_L
     Args:
         disp: (B, 1, H, W) predicted disparity, pixels.
         anchor: (B, 1, H, W) anchor disparity, pixels; non-finite = no anchor at that pixel
-            (what :func:`ltnet.train.distill.sgbm_disparity` returns where its check fails).
+            (what :func:`ltnet.sgbm.sgbm_disparity` returns where its check fails).
         beta: where smooth-L1 turns linear, pixels. Default: 1.
 
     Returns:

@@ -1,7 +1,7 @@
 """Test-time adaptation: a few self-supervised Adam steps on one stereo pair, then its disparity.
 
 The network adapts to the camera and scene in front of it (MADNet's online adaptation, with
-Monodepth's photometric loss, :mod:`ltnet.train.photometric`): for ``steps`` iterations the
+Monodepth's photometric loss, :mod:`ltnet.losses.photometric`): for ``steps`` iterations the
 disparity of the current weights is scored by how well it rebuilds each view from the other, and
 Adam moves the chosen weights to lower that score. The model runs in eval mode throughout, so
 BatchNorm keeps its trained statistics (one pair is far too little to estimate new ones), with
@@ -27,25 +27,20 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
-import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ltnet.model.constants import COST_SCALE, IMAGENET_MEAN, IMAGENET_STD, pad_to_network
-from ltnet.precision import PRECISION_CHOICES, autocast_precision
-
-from .config import AdaptConfig
-from .photometric import SelfSupervisedLoss, masked_mean, photometric_error, reconstruct
+from .losses.photometric import SelfSupervisedLoss, masked_mean, photometric_error, reconstruct
+from .model.constants import COST_SCALE
+from .model.inputs import prepare_pair
+from .precision import PRECISION_CHOICES, autocast_precision
+from .sgbm import sgbm_anchors
 
 __all__ = [
     "PARAMETER_SETS",
@@ -57,11 +52,6 @@ __all__ = [
     "AdaptationRecord",
     "AdaptationResult",
     "adapt_to_pair",
-    "prepare_pair",
-    "sgbm_anchors",
-    "adapt_to_folder",
-    "START_WEIGHTS",
-    "ADAPTED_WEIGHTS",
 ]
 
 # Which LTNet modules adapt, by name (the state_dict prefixes). Frozen modules before the first
@@ -99,13 +89,10 @@ DEFAULT_ANCHOR_WEIGHT = 0.1
 # towards the background fill of their row: the one choice of bench.adapt's table that lowered
 # EPE and bad-3 on both pairs (docs/adaptation.md).
 DEFAULT_FILL_WEIGHT = 0.01
-# anchor="sgbm": SGBM's search range is this quantile of the starting prediction times the
-# margin, rounded up to SGBM's multiple.
+# anchor="sgbm": anchors from :func:`ltnet.sgbm.sgbm_anchors` (its search range follows the
+# starting prediction).
 SGBM_ANCHOR = "sgbm"
 DEFAULT_ANCHOR = SGBM_ANCHOR
-ANCHOR_RANGE_QUANTILE = 0.995
-ANCHOR_RANGE_MARGIN = 1.2
-SGBM_RANGE_MULTIPLE = 16
 # Right-view disparities come at 1/4 resolution; upsampled like this to full resolution.
 _RIGHT_UPSAMPLE_MODE = "bilinear"
 # Inputs may exceed [0, 1] by float rounding of a conversion, not more.
@@ -200,55 +187,7 @@ def _check_images(left: object, right: object) -> None:
         raise ValueError(f"{fn}: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}")
 
 
-def prepare_pair(left: torch.Tensor, right: torch.Tensor, max_disp: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The network's input for a pair: ImageNet-normalised, padded right and bottom by
-    replicating the border (what :meth:`ltnet.inference.StereoMatcher.compute` feeds it).
-
-    Args:
-        left: (B, 3, H, W) RGB in [0, 1].
-        right: (B, 3, H, W) RGB in [0, 1].
-        max_disp: the network's range, pixels (the padded width is at least this).
-
-    Returns:
-        (left, right), each (B, 3, Hp, Wp) float32, Hp and Wp multiples of 32.
-    """
-    mean = torch.tensor(IMAGENET_MEAN, device=left.device).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, device=left.device).view(1, 3, 1, 1)
-    return tuple(pad_to_network((image.float() - mean) / std, max_disp) for image in (left, right))
-
-
 # -------------------------------------------------------------------------------- parameters
-
-
-def sgbm_anchors(left: torch.Tensor, right: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
-    """Sparse anchors from OpenCV StereoSGBM: its disparities that pass a left-right check.
-
-    The search range comes from the network's own starting prediction (its high percentile,
-    with a margin, rounded up to SGBM's multiple of 16): SGBM leaves the first ``range``
-    columns empty, so a range far above the scene's disparities costs anchors.
-
-    Args:
-        left: (B, 3, H, W) RGB in [0, 1].
-        right: (B, 3, H, W) RGB in [0, 1].
-        start: (B, 1, H, W) the starting disparity estimate, pixels.
-
-    Returns:
-        (B, 1, H, W) float32 anchors in pixels, inf where SGBM or its check fails.
-    """
-    from .distill import sgbm_disparity
-
-    anchors = []
-    for b in range(left.shape[0]):
-        high = float(torch.quantile(start[b].float().flatten(), ANCHOR_RANGE_QUANTILE))
-        search = max(
-            SGBM_RANGE_MULTIPLE, math.ceil(high * ANCHOR_RANGE_MARGIN / SGBM_RANGE_MULTIPLE) * SGBM_RANGE_MULTIPLE
-        )
-        images = [
-            (image[b].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
-            for image in (left, right)
-        ]
-        anchors.append(torch.from_numpy(sgbm_disparity(images[0], images[1], search)))
-    return torch.stack(anchors)[:, None].to(left.device)
 
 
 def _select_parameters(model: nn.Module, parameters: str) -> list[nn.Parameter]:
@@ -461,259 +400,3 @@ def adapt_to_pair(
     record.best_step = best["step"]
     record.final_seconds = time.perf_counter() - final_start
     return AdaptationResult(disp=best["disp"], record=record, model=network)
-
-
-# ---------------------------------------------------------------------- a folder of pairs
-
-# What an adaptation run writes in its folder, beside the trainer's files.
-START_WEIGHTS = "start.pt"
-ADAPTED_WEIGHTS = "adapted.pt"
-ADAPT_SUMMARY = "adapt_summary.json"
-# The run's options, read back on resume to refuse a run resumed with other weights or pairs.
-ADAPT_OPTIONS = "adapt_options.json"
-_FOLDER = AdaptConfig()
-
-
-def _split(count: int, held_out: float, seed: int) -> tuple[list[int], list[int]]:
-    """(train, held-out) indices: a seeded shuffle, at least one pair on each side."""
-    if count < 2:
-        raise ValueError(f"adapt_to_folder: needs at least 2 pairs (one held out), got {count}")
-    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
-    held = min(count - 1, max(1, round(count * held_out)))
-    return sorted(order[held:]), sorted(order[:held])
-
-
-def _crop_for(first_left: str, crop: tuple[int, int], max_disp: int) -> tuple[int, int]:
-    """The training crop: ``crop`` shrunk to the first pair's image (multiples of 32, at least
-    max_disp wide). Every pair must be at least that large (the crop says which is not)."""
-    from ltnet.data.formats import read_image
-    from ltnet.model.constants import SIZE_MULTIPLE
-
-    height, width = read_image(first_left).shape[:2]
-    h = min(crop[0], height // SIZE_MULTIPLE * SIZE_MULTIPLE)
-    w = min(crop[1], width // SIZE_MULTIPLE * SIZE_MULTIPLE)
-    if h < SIZE_MULTIPLE or w < max(SIZE_MULTIPLE, max_disp):
-        raise ValueError(
-            f"adapt_to_folder: the images ({width} x {height}) are too small for crops of at least "
-            f"{SIZE_MULTIPLE} x {max(SIZE_MULTIPLE, max_disp)} (max_disp {max_disp}); pass a smaller max_disp"
-        )
-    return h, w
-
-
-def _weights_label(weights: Any) -> str | None:
-    """How the starting weights were named, for the resume check (None: the shipped weights)."""
-    if weights is None:
-        return None
-    if isinstance(weights, (str, os.PathLike)):
-        return str(Path(weights).resolve())
-    return f"<{type(weights).__name__}>"
-
-
-def _check_resumed_options(path: Path, options: dict[str, Any]) -> None:
-    """A run folder holds one adaptation: resuming it with other weights or pairs is refused."""
-    recorded = json.loads(path.read_text())
-    changed = [key for key in ("weights", "left_dir", "right_dir", "max_disp") if recorded.get(key) != options[key]]
-    if changed:
-        details = "; ".join(f"{key}: {recorded.get(key)!r} in the run, {options[key]!r} now" for key in changed)
-        raise ValueError(
-            f"adapt_to_folder: {path.parent} holds an adaptation of other inputs ({details}); "
-            "pass the same ones to resume, or another out folder (or resume=False / --restart to start it over)"
-        )
-
-
-def adapt_to_folder(
-    left_dir: str | os.PathLike,
-    right_dir: str | os.PathLike | None,
-    out: str | os.PathLike,
-    *,
-    weights: Any = None,
-    steps: int = _FOLDER.steps,
-    lr: float = _FOLDER.lr,
-    batch_size: int = _FOLDER.batch_size,
-    crop: tuple[int, int] = _FOLDER.crop,
-    max_disp: int = _FOLDER.max_disp,
-    held_out: float = _FOLDER.held_out,
-    val_every: int = _FOLDER.val_every,
-    patience: int = _FOLDER.patience,
-    weight_change_penalty: float = _FOLDER.weight_change_penalty,
-    precision: str = _FOLDER.precision,
-    seed: int = _FOLDER.seed,
-    resume: bool = True,
-    progress: bool = True,
-    threads: int | None = None,
-) -> dict[str, Any]:
-    """Self-supervised fine-tuning on a folder of unlabelled rectified pairs (``ltnet adapt``).
-
-    The pairs (``left_dir/x.png`` with ``right_dir/x.png``, :func:`ltnet.io.pairs.pair_folders`;
-    with ``right_dir=None`` the pairs of the one folder ``left_dir`` found by their names,
-    :func:`ltnet.io.pairs.find_pairs`) are split into a training part and a held-out part
-    (``held_out``, at least one pair). The trainer (:class:`~ltnet.train.trainer.Trainer`:
-    checkpoints, resume, logs, progress, signals) minimises
-    :class:`~ltnet.train.objectives.SelfSupervisedObjective` on random crops of the training
-    pairs, the network in eval mode, and scores the held-out pairs with
-    :class:`~ltnet.train.scorers.PhotometricScorer` every ``val_every`` steps, keeping the best
-    weights and stopping after ``patience`` scores without a better one.
-
-    The guard rail: the starting weights are scored on the held-out pairs first; if no
-    adaptation step beats them, ``adapted.pt`` is the starting weights and the summary says so.
-
-    Writes in ``out``: ``start.pt`` (the starting weights), ``adapted.pt`` (the weights to use:
-    an ``LTNet.save`` file for ``ltnet predict --weights`` and ``StereoMatcher(weights=...)``),
-    ``adapt_summary.json``, ``adapt_options.json`` and the trainer's ``last.pt``, ``best.pt``,
-    ``log.csv``, ``val.csv``, ``summary.json``.
-
-    Args:
-        left_dir, right_dir: the two folders of the pairs, or one folder and None.
-        out: the run folder.
-        weights: the starting weights (see :func:`ltnet.model.load_model`). Default: the shipped ones.
-        steps, lr, batch_size, crop, max_disp, held_out, val_every, patience,
-            weight_change_penalty, precision, seed: see :class:`~ltnet.train.config.AdaptConfig`,
-            which holds their defaults.
-        resume: continue the run found in ``out`` (it must be of the same weights and folders);
-            False starts it over. Default: True.
-        progress: show the progress bar. Default: True.
-        threads: torch threads (None: torch's default).
-
-    Returns:
-        the summary: the trainer's (steps, best, ...) and ``held_out_before`` / ``held_out_after``
-        (the held-out photometric error of the starting and the adapted weights),
-        ``kept_start`` (True when adaptation did not beat the start), ``adapted_weights``.
-
-    Raises:
-        ValueError: an option out of range, fewer than two pairs, images too small for the
-            range, or ``out`` holding the run of other inputs.
-        OSError: a folder or an image that cannot be read.
-    """
-    # The trainer and the data code are imported here: adapt_to_pair (StereoMatcher) needs neither.
-    from ltnet.data.datasets import StereoDataset, StereoPair
-    from ltnet.data.transforms import RandomCrop
-    from ltnet.io.pairs import find_pairs, pair_folders
-    from ltnet.model import load_model
-    from ltnet.model.checkpoint import load_file
-    from ltnet.model.optimize import to_channels_last
-
-    from .checkpoints import BEST_WEIGHTS, save_weights_atomically
-    from .config import make_config
-    from .distributed import resolve_device
-    from .objectives import SelfSupervisedObjective
-    from .run_log import write_json
-    from .scorers import PhotometricScorer
-    from .trainer import TRAIN_CHANNELS_LAST_DIMS, TRAIN_CHANNELS_LAST_MIN_CHANNELS, Trainer
-
-    options = AdaptConfig(
-        steps=steps,
-        lr=lr,
-        batch_size=batch_size,
-        crop=tuple(crop),
-        max_disp=max_disp,
-        held_out=held_out,
-        val_every=val_every,
-        patience=patience,
-        weight_change_penalty=weight_change_penalty,
-        precision=precision,
-        seed=seed,
-    )
-    options.validate()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    pairs = find_pairs(left_dir) if right_dir is None else pair_folders(left_dir, right_dir)
-    train_index, held_index = _split(len(pairs), held_out, seed)
-    crop = _crop_for(pairs[0].left, options.crop, max_disp)
-    stereo = [StereoPair(left=p.left, right=p.right, name=p.name) for p in pairs]
-    train_set = StereoDataset([stereo[i] for i in train_index], transform=RandomCrop(crop))
-    held_set = StereoDataset([stereo[i] for i in held_index])
-
-    out_path = Path(out)
-    out_path.mkdir(parents=True, exist_ok=True)
-    inputs = {
-        "weights": _weights_label(weights),
-        "left_dir": str(Path(left_dir).resolve()),
-        "right_dir": None if right_dir is None else str(Path(right_dir).resolve()),
-        "max_disp": max_disp,
-    }
-    options_file, start_file = out_path / ADAPT_OPTIONS, out_path / START_WEIGHTS
-    resuming = resume and start_file.is_file()
-    if resuming and options_file.is_file():
-        _check_resumed_options(options_file, inputs)
-    if resuming:
-        model = load_model(str(start_file), max_disp=max_disp, what="adapt_to_folder")
-    else:
-        model = load_model(weights, max_disp=max_disp, what="adapt_to_folder")
-        save_weights_atomically(model, start_file)
-    write_json(options_file, {**inputs, **dataclasses.asdict(options)})
-
-    config = make_config(
-        overrides={
-            "dataset": "folders",
-            "data_root": str(left_dir),
-            "steps": steps,
-            "batch_size": batch_size,
-            "crop": crop,
-            "max_disp": max_disp,
-            "lr": lr,
-            "val_every": val_every,
-            "patience": patience,
-            "precision": precision,
-            "out": str(out_path),
-            "resume": "auto" if resume else None,
-            "progress": progress,
-            "seed": seed,
-            "checkpoint_every": val_every,
-            "snapshot_every": 0,
-            "log_every": min(10, val_every),
-            "threads": threads,
-            "jitter": False,
-        }
-    )
-    start = [p.detach().clone() for p in model.parameters()]
-    objective = SelfSupervisedObjective(
-        max_disp,
-        loss=default_loss_without_anchors(),
-        precision=precision,
-        start=start,
-        weight_change_penalty=weight_change_penalty,
-    )
-    scorer = PhotometricScorer(objective)
-    # The start is scored as the trainer scores every later step (its device, its layout: the
-    # weights channels-last on the CPU, which the trainer would apply anyway), so that the guard
-    # compares like with like. In bf16 the layout alone moves the score (other kernels, other
-    # rounding: 5e-4 relative with emulated bf16 on an AVX2 EPYC; a re-score of best.pt in the
-    # other layout was 1.1 % off on a Zen 4 EPYC), which can exceed a short run's gain.
-    device = resolve_device(config.device, 0)
-    model.to(device)
-    if config.channels_last and device.type == "cpu":
-        to_channels_last(model, TRAIN_CHANNELS_LAST_MIN_CHANNELS, TRAIN_CHANNELS_LAST_DIMS)
-    before = scorer(model, held_set, device)["photometric"]
-    trainer = Trainer(
-        config, model=model, train_dataset=train_set, val_dataset=held_set, objective=objective, scorer=scorer
-    )
-    try:
-        summary = trainer.fit()
-    finally:
-        trainer.close()
-    best = summary.get("best") or {}
-    after = best.get("photometric", math.inf)
-    kept_start = not after < before
-    adapted = out_path / ADAPTED_WEIGHTS
-    source = start_file if kept_start else out_path / BEST_WEIGHTS
-    adapted.write_bytes(source.read_bytes())
-    load_file(adapted, "adapt_to_folder")  # what was written loads
-    summary.update(
-        held_out_before=before,
-        held_out_after=min(before, after),
-        kept_start=kept_start,
-        adapted_weights=str(adapted),
-        train_pairs=len(train_index),
-        held_out_pairs=len(held_index),
-        held_out_names=[pairs[i].name for i in held_index],
-    )
-    write_json(out_path / ADAPT_SUMMARY, summary)
-    return summary
-
-
-def default_loss_without_anchors() -> SelfSupervisedLoss:
-    """The folder run's loss: :func:`default_loss` without the SGBM anchors (each crop would need
-    its own SGBM run)."""
-    loss = default_loss()
-    loss.anchors = 0.0
-    return loss
