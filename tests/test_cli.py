@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -106,7 +110,7 @@ class TestPredictPair:
         assert png16.dtype == np.uint16
         np.testing.assert_array_equal(png16, np.round(disp * 256).astype(np.uint16))
 
-    def test_depth_and_ply_from_focal_and_baseline(self, tmp_path, ramp):
+    def test_depth_and_ply_from_focal_and_baseline(self, tmp_path, ramp, capsys):
         left, right = write_pair(tmp_path)
         out = tmp_path / "disp.png"
         focal, baseline = 100.0, 0.12
@@ -130,9 +134,15 @@ class TestPredictPair:
         assert code == 0
         disp = expected_disparity()
         with np.errstate(divide="ignore"):
-            expected = np.where(disp > 0, baseline * focal / disp, np.inf)
+            # no depth range given: out to 1 px of disparity (MIN_DISPARITY_PX); zero is left out
+            expected = np.where(disp >= 1, baseline * focal / disp, np.nan)
         depth = np.load(tmp_path / "disp_depth.npy")
         np.testing.assert_allclose(depth, expected, rtol=1e-6)
+        left_out = int((disp < 1).sum())
+        assert (
+            f"ltnet predict: depth and point cloud keep 0-12 m (no depth range given: out to 1 px of disparity): "
+            f"{left_out:,} of {H * W:,} pixels left out\n" in capsys.readouterr().out
+        )
         header, body = read_ply(tmp_path / "disp.ply")
         assert header[1] == "format binary_little_endian 1.0"
         valid = int((disp > 0).sum())  # zero disparity: at infinity, skipped
@@ -253,6 +263,7 @@ class TestPredictFolders:
             "b.npy",
             "b.png",
             "b_disp16.png",
+            "ltnet-predict.json",
         ]
         stdout = capsys.readouterr().out
         assert "a.png" in stdout and "b.png" in stdout and "s per pair" in stdout
@@ -449,7 +460,7 @@ class TestLayouts:
             left.rename(rig / f"{name}_left.png")
             right.rename(rig / f"{name}_right.png")
         assert main(["predict", str(rig), "-o", str(tmp_path / "out")]) == 0
-        assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.png", "b.png"]
+        assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.png", "b.png", "ltnet-predict.json"]
         assert "2 pairs" in capsys.readouterr().out
 
     def test_a_pair_list(self, tmp_path, ramp):
@@ -463,7 +474,9 @@ class TestLayouts:
         left, _ = write_pair(tmp_path)
         assert main(["predict", str(left), "-o", str(tmp_path / "o.png")]) == 2
         assert "with one LEFT it must be a folder of pairs" in capsys.readouterr().err
-        assert main(["predict", str(left), "--pairs", "p.txt", "-o", str(tmp_path / "o")]) == 2
+        listing = tmp_path / "p.txt"
+        listing.write_text("")
+        assert main(["predict", str(left), "--pairs", str(listing), "-o", str(tmp_path / "o")]) == 2
         assert "--pairs LIST takes no LEFT RIGHT" in capsys.readouterr().err
 
     def test_a_folder_without_pairs_is_a_clear_error(self, tmp_path, capsys):
@@ -494,3 +507,193 @@ class TestEarlyErrors:
         blocker.write_text("")
         assert main(["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(blocker)]) == 2
         assert f"out_dir {blocker} is a file" in capsys.readouterr().err
+
+
+class TestInputsNamedFirst:
+    """A missing input is named as missing before anything else; an image that an optional PATH
+    took is named as taken (issue 29, item 3)."""
+
+    def test_missing_folders_are_named_as_missing_not_blamed_on_the_output(self, tmp_path, capsys):
+        left, right = tmp_path / "nosuch_l", tmp_path / "nosuch_r"
+        assert main(["predict", f"{left}/", f"{right}/", "-o", f"{tmp_path / 'x'}/"]) == 2
+        err = capsys.readouterr().err
+        assert err == f"ltnet predict: error: LEFT {left} does not exist; RIGHT {right} does not exist\n"
+
+    def test_a_missing_single_folder_is_named_as_missing(self, tmp_path, capsys):
+        assert main(["predict", str(tmp_path / "nosuchdir"), "-o", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert f"LEFT {tmp_path / 'nosuchdir'} does not exist" in err and "folder of pairs" not in err
+
+    def test_a_missing_calibration_or_weights_comes_before_the_output_check(self, tmp_path, capsys):
+        left, right = write_pair(tmp_path)
+        for option in ("--calib", "--weights"):
+            missing = tmp_path / f"nosuch{option}"
+            assert main(["predict", str(left), str(right), "-o", str(tmp_path / "x.txt"), option, str(missing)]) == 2
+            err = capsys.readouterr().err
+            assert f"{option} {missing} does not exist" in err and "-o must be" not in err
+
+    def test_an_optional_path_before_left_right_says_it_took_the_left_image(self, tmp_path, ramp, capsys):
+        left, right = write_pair(tmp_path)
+        before = left.read_bytes()
+        out = tmp_path / "out.png"
+        assert main(["predict", "--save-npy", str(left), str(right), "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"--save-npy took {left} as its PATH" in err and "with one LEFT" not in err
+        assert f"(ltnet predict {left} {right} -o {out} --save-npy)" in err
+        assert left.read_bytes() == before and not out.exists()
+        assert main(["predict", str(left), str(right), "-o", str(out), "--save-npy"]) == 0  # as the message says
+
+    def test_an_optional_path_before_the_folders_says_it_took_the_left_folder(self, tmp_path, ramp, capsys):
+        write_pair(tmp_path)
+        lefts, rights = tmp_path / "left", tmp_path / "right"
+        assert main(["predict", "--save-png16", str(lefts), str(rights), "-o", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert f"--save-png16 took {lefts} as its PATH" in err and "no stereo pairs found" not in err
+        assert not (tmp_path / "out").exists()
+
+
+def _oakd_rig(oakd_dir: Path, folder: Path) -> Path:
+    """The twelve OAK-D pairs at a quarter size, x_left.png / x_right.png."""
+    folder.mkdir()
+    for path in sorted(oakd_dir.glob("*_left.png")) + sorted(oakd_dir.glob("*_right.png")):
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert cv2.imwrite(str(folder / path.name), cv2.resize(image, (160, 120), interpolation=cv2.INTER_AREA))
+    return folder
+
+
+class TestCtrlC:
+    """Ctrl-C exits 130 with one line: what was done and how to go on (issue 29, item 5)."""
+
+    def test_an_interrupted_folder_run_says_what_it_wrote_and_resume_finishes_it(
+        self, tmp_path, ramp, monkeypatch, capsys
+    ):
+        for seed, name in enumerate(("a.png", "b.png", "c.png")):
+            write_pair(tmp_path, name, seed=seed)
+        real_compute, calls = ltnet.inference.StereoMatcher.compute, []
+
+        def compute(self, *args, **kwargs):
+            calls.append(1)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return real_compute(self, *args, **kwargs)
+
+        monkeypatch.setattr(ltnet.inference.StereoMatcher, "compute", compute)
+        out = tmp_path / "out"
+        args = ["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(out), "--max-disp", "32", "-q"]
+        assert main(args) == 130
+        assert capsys.readouterr().err.splitlines() == [
+            f"ltnet predict: interrupted after 1 of 3 pairs (1 written, 0 skipped, 0 failed); report "
+            f"{out / 'ltnet-predict.json'}; run the same command with --resume to predict only the rest"
+        ]
+        assert json.loads((out / "ltnet-predict.json").read_text())["status"] == "interrupted"
+        assert main([*args, "--resume"]) == 0
+        record = json.loads((out / "ltnet-predict.json").read_text())
+        assert [e["pair"] for e in record["skipped"]] == ["a"] and [e["pair"] for e in record["written"]] == ["b", "c"]
+
+    def test_an_interrupted_single_pair_says_to_run_it_again(self, tmp_path, ramp, monkeypatch, capsys):
+        left, right = write_pair(tmp_path)
+
+        def interrupted(self, *args, **kwargs):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(ltnet.inference.StereoMatcher, "compute", interrupted)
+        assert main(["predict", str(left), str(right), "-o", str(tmp_path / "d.png")]) == 130
+        err = capsys.readouterr().err
+        assert err.endswith("ltnet predict: interrupted; no file is left half-written: run the same command again\n")
+        assert not (tmp_path / "d.png").exists()
+
+    def test_sigint_to_the_command_exits_130_with_one_line(self, oakd_dir, tmp_path, default_weights_caveat):
+        rig, out = _oakd_rig(oakd_dir, tmp_path / "rig"), tmp_path / "out"
+        command = [sys.executable, "-m", "ltnet", "predict", str(rig), "-o", str(out), "--max-disp", "32"]
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        run = subprocess.Popen([*command, "--threads", "1", "-q"], stderr=subprocess.PIPE, text=True, env=env)
+        deadline = time.monotonic() + 120
+        # the second pair's file: the first pair is then recorded as written (its file alone
+        # may come a moment before its record)
+        while len(list(out.glob("*.png"))) < 2 and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        run.send_signal(signal.SIGINT)  # long before the twelfth
+        _, err = run.communicate(timeout=120)
+        assert run.returncode == 130, err
+        lines = [line for line in err.splitlines() if line != default_weights_caveat("predict")]
+        assert len(lines) == 1, err
+        assert lines[0].startswith("ltnet predict: interrupted after ") and " of 12 pairs (" in lines[0]
+        assert lines[0].endswith("; run the same command with --resume to predict only the rest")
+        record = json.loads((out / "ltnet-predict.json").read_text())
+        assert record["status"] == "interrupted" and 1 <= len(record["written"]) < 12
+
+
+class TestCameraUser:
+    """Issue 29: swapped pairs, the depth range, the folder table, unpaired images on the command line."""
+
+    def test_a_swapped_pair_prints_one_warning_line_and_still_writes(self, oakd_dir, tmp_path, ramp, capsys):
+        rig = _oakd_rig(oakd_dir, tmp_path / "rig")
+        left, right = rig / "desk_left.png", rig / "desk_right.png"
+        assert main(["predict", str(left), str(right), "-o", str(tmp_path / "ok.png"), "--max-disp", "32"]) == 0
+        assert "warning" not in capsys.readouterr().err
+        assert main(["predict", str(right), str(left), "-o", str(tmp_path / "swapped.png"), "--max-disp", "32"]) == 0
+        warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+        assert len(warned) == 1 and warned[0].startswith("ltnet predict: warning: left and right look swapped: ")
+        assert "Pass the left camera's image first" in warned[0] and (tmp_path / "swapped.png").is_file()
+
+    def test_in_a_folder_the_warning_names_the_swapped_pair(self, oakd_dir, tmp_path, ramp, capsys):
+        rig = _oakd_rig(oakd_dir, tmp_path / "rig")
+        (rig / "desk_left.png").rename(rig / "tmp.png")
+        (rig / "desk_right.png").rename(rig / "desk_left.png")
+        (rig / "tmp.png").rename(rig / "desk_right.png")
+        assert main(["predict", str(rig), "-o", str(tmp_path / "out"), "--max-disp", "32", "-q"]) == 0
+        warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+        assert len(warned) == 1 and warned[0].startswith("ltnet predict: warning: desk: left and right look swapped")
+
+    def test_the_folder_table_lists_every_kind_written_and_what_depth_left_out(self, tmp_path, ramp, capsys):
+        write_pair(tmp_path, "a.png", seed=1)
+        write_pair(tmp_path, "b.png", seed=2)
+        out = tmp_path / "out"
+        command = ["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(out), "--max-disp", "32"]
+        assert main([*command, "--save-npy", "--save-depth", "--ply", "--focal", "100", "--baseline", "0.12"]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        left_out = int((expected_disparity() < 1).sum())  # the ramp's zero columns: below 1 px
+        assert lines[0].split() == ["pair", "size", "seconds", "left", "out", "written"]
+        for name, line in zip("ab", lines[1:3]):
+            assert line.startswith(name) and f" {left_out:>8,}  " in line
+            assert line.endswith(f"{out / name}.png, {name}.npy, {name}_depth.npy, {name}.ply")
+        assert lines[-1] == (
+            "ltnet predict: depth and point cloud keep 0-12 m (no depth range given: out to 1 px of disparity): "
+            f"{2 * left_out:,} of {2 * H * W:,} pixels left out over 2 pairs"
+        )
+
+    def test_an_unpaired_image_is_named_in_a_warning_line(self, tmp_path, ramp, capsys):
+        write_pair(tmp_path, "a.png")
+        cv2.imwrite(str(tmp_path / "left" / "lonely.png"), np.zeros((H, W), np.uint8))
+        assert main(["predict", str(tmp_path / "left"), str(tmp_path / "right"), "-o", str(tmp_path / "o"), "-q"]) == 0
+        assert capsys.readouterr().err.splitlines() == [
+            f"ltnet predict: warning: pair_folders: 1 image in {tmp_path / 'left'} and {tmp_path / 'right'} without "
+            f"a partner, skipped: {tmp_path / 'left' / 'lonely.png'} (no {tmp_path / 'right' / 'lonely.png'})"
+        ]
+
+    @pytest.mark.parametrize(
+        "extra, message",
+        [
+            (["--depth-range", "5", "1", "--ply"], "--depth-range MIN MAX must be metres with 0 <= MIN < MAX, got 5 1"),
+            (["--depth-range", "-1", "5", "--ply"], "0 <= MIN < MAX, got -1 5"),
+            (["--depth-range", "1", "5"], "--depth-range goes with --save-depth or --ply"),
+        ],
+    )
+    def test_a_bad_depth_range_is_a_usage_error(self, tmp_path, ramp, capsys, extra, message):
+        left, right = write_pair(tmp_path)
+        command = ["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--focal", "100"]
+        assert main([*command, "--baseline", "0.1", *extra]) == 2
+        assert message in capsys.readouterr().err and not (tmp_path / "d.png").exists()
+
+    def test_depth_range_on_a_single_pair(self, tmp_path, ramp, capsys):
+        left, right = write_pair(tmp_path)
+        command = ["predict", str(left), str(right), "-o", str(tmp_path / "d.png"), "--focal", "100"]
+        assert main([*command, "--baseline", "0.12", "--save-depth", "--depth-range", "2", "5"]) == 0
+        depth = np.load(tmp_path / "d_depth.npy")
+        # depth 12 / d for the ramp's d = 0..7: 12, 6, 4, 3, 2.4, 2, 1.7 -> kept 4, 3, 2.4, 2
+        kept = np.isin(expected_disparity(), [3, 4, 5, 6])
+        np.testing.assert_array_equal(np.isfinite(depth), kept)
+        assert (
+            f"keep 2-5 m (--depth-range): {H * W - kept.sum():,} of {H * W:,} pixels left out"
+            in capsys.readouterr().out
+        )

@@ -69,6 +69,7 @@ class TestPredictFolder:
             "b.npy",
             "b.png",
             "b_disp16.png",
+            "ltnet-predict.json",
         ]
         np.testing.assert_array_equal(np.load(out / "b.npy"), expected_disparity())
 
@@ -118,9 +119,15 @@ class TestChecksBeforeAnyWork:
 
     def test_calibration_of_another_size_fails_before_the_first_pair_runs(self, folders, matcher, tmp_path):
         calib = Calibration(focal=100.0, baseline_m=0.1, width=W, height=H + 1, source="cam.txt")
-        with pytest.raises(ValueError, match=f"cam.txt is for {W} x {H + 1} images, got {W} x {H}"):
-            predict_folder(*folders, tmp_path / "out", matcher, outputs=("ply",), calibration=calib)
+        message = f"cam.txt is for {W} x {H + 1} images, got {W} x {H}"
+        with pytest.raises(ValueError, match=message):
+            predict_folder(*folders, tmp_path / "out", matcher, outputs=("ply",), calibration=calib, fail_fast=True)
         assert matcher.model.calls == 0
+        # Without fail_fast each pair fails on it, before inference, and the run goes on.
+        report = predict_folder(*folders, tmp_path / "out", matcher, outputs=("ply",), calibration=calib)
+        assert [failure.pair.name for failure in report.failed] == ["a", "b"]
+        assert all(message in failure.error for failure in report.failed)
+        assert matcher.model.calls == 0 and len(report) == 0
 
     def test_a_matcher_of_the_wrong_type(self, folders, tmp_path):
         message = "matcher must be a StereoMatcher, a function returning one, or None, got str"

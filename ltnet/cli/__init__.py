@@ -88,15 +88,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: the arguments without the program name. Default: ``sys.argv[1:]``.
 
     Returns:
-        the exit code: 0, or 2 for a user error (printed as one line on stderr). Usage errors
-        exit through argparse's ``SystemExit(2)``.
+        the exit code (:mod:`ltnet.exit_codes`): 0; 1 when some items of a run failed (each
+        named on stderr); 2 for a user error (printed as one line on stderr; usage errors exit
+        through argparse's ``SystemExit(2)``); 130 on Ctrl-C, with a line on stderr.
     """
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (OSError, ValueError, ImportError) as error:
-        # User errors: a missing or unreadable file, a bad value. Bugs keep their traceback.
+    except (OSError, ValueError, ImportError, MemoryError) as error:
+        # User errors: a missing or unreadable file, a bad value, a request past the memory limit
+        # (ltnet.ops.OpMemoryLimitError, raised before the allocation). Bugs keep their traceback.
         print(f"ltnet {args.command}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        # Commands that can say what was done and how to go on catch it themselves (predict).
+        print(f"ltnet {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

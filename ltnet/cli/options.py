@@ -15,7 +15,8 @@ parser imports :mod:`ltnet.train.config` when it runs).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Mapping
+import contextlib
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ __all__ = [
     "DATASET_NAMES",
     "key_value",
     "report_weight_warnings",
+    "plain_warnings",
 ]
 
 # The datasets of ltnet.data.datasets.DATASETS, for the help text (that module imports torch;
@@ -144,16 +146,20 @@ def add_model(group: Any, *, training: bool = False) -> None:
     group.add_argument("--model", choices=MODELS, help=text)
 
 
-def add_max_disp(group: Any, default: Any = None, *, any_value: bool = False, multiple: bool = True) -> None:
+def add_max_disp(
+    group: Any, default: Any = None, *, any_value: bool = False, multiple: bool = True, clipped: bool = True
+) -> None:
     """``--max-disp N``: the disparity search range.
 
     Args:
-        any_value: the command takes any N >= 1 (inference: the network runs at the next
-            multiple of DISP_MULTIPLE and clips); else N is a multiple of it where ``multiple``.
+        any_value: the command takes any N >= 1 (the network runs at the next multiple of
+            DISP_MULTIPLE, and, where ``clipped``, its disparities are clipped to N); else N is
+            a multiple of it where ``multiple``.
     """
     text = "disparity search range in pixels"
     if any_value:
-        text += f", any N >= 1 (the network runs at the next multiple of {DISP_MULTIPLE}; disparities are clipped to N)"
+        text += f", any N >= 1 (the network runs at the next multiple of {DISP_MULTIPLE}"
+        text += "; disparities are clipped to N)" if clipped else ")"
     elif multiple:
         text += f", a multiple of {DISP_MULTIPLE}"
     kwargs = {} if default is None else {"default": default}
@@ -173,11 +179,10 @@ def add_precision(group: Any, default: Any = None, *, training: bool = False) ->
     group.add_argument("--precision", choices=PRECISION_CHOICES, help=text, **kwargs)
 
 
-def add_threads(group: Any) -> None:
-    """``--threads N``: torch threads (of each process)."""
-    group.add_argument(
-        "--threads", type=int, metavar="N", help="torch threads of each process (omitted: torch's default)"
-    )
+def add_threads(group: Any, *, omitted: str = "torch's default") -> None:
+    """``--threads N``: torch threads (of each process); ``omitted`` says what leaving it out
+    gives."""
+    group.add_argument("--threads", type=int, metavar="N", help=f"torch threads of each process (omitted: {omitted})")
 
 
 def set_threads(threads: int | None) -> None:
@@ -262,3 +267,27 @@ def report_weight_warnings(args: argparse.Namespace, build: Callable[[], Any]) -
         # One plain line instead of a warnings-module report with file and line.
         print(f"ltnet {args.command}: warning: {warning.message}", file=sys.stderr)
     return result
+
+
+@contextlib.contextmanager
+def plain_warnings(command: str, *categories: type[Warning]) -> Iterator[None]:
+    """Within the block, each warning of ``categories`` is printed as it comes, as one plain line
+    on stderr, ``ltnet <command>: warning: ...`` (not across a progress bar), every time."""
+    import sys
+    import warnings
+
+    from tqdm import tqdm
+
+    with warnings.catch_warnings():
+        original = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, categories):
+                tqdm.write(f"ltnet {command}: warning: {message}", file=sys.stderr)
+            else:
+                original(message, category, filename, lineno, file, line)
+
+        for category in categories:
+            warnings.simplefilter("always", category)
+        warnings.showwarning = show  # catch_warnings puts the original back
+        yield

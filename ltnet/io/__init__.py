@@ -4,7 +4,8 @@ Submodules: :mod:`~ltnet.io.pairs` (reading a pair of images, pairing the files 
 :mod:`~ltnet.io.calibration` (:class:`Calibration`, calibration files, disparity -> depth ->
 points), :mod:`~ltnet.io.outputs` (every output kind: colour PNG, npy, pfm, 16-bit PNG, depth,
 PLY), :mod:`~ltnet.io.video` (stereo video through a matcher), :mod:`~ltnet.io.demo` (the
-Motorcycle pair). :func:`ltnet.predict.predict_folder` puts them together with a
+Motorcycle pair), :mod:`~ltnet.io.atomic` (files written whole or not at all).
+:func:`ltnet.predict.predict_folder` puts them together with a
 :class:`~ltnet.inference.StereoMatcher`.
 
 Names are imported on first use: the command line reads :data:`OUTPUT_KINDS` without numpy.
@@ -18,6 +19,7 @@ from .._lazy import lazy_exports
 _EXPORTS = {
     "IMAGE_SUFFIXES": ".pairs",
     "ImagePair": ".pairs",
+    "UnpairedImageWarning": ".pairs",
     "read_pair": ".pairs",
     "pair_folders": ".pairs",
     "find_pairs": ".pairs",
@@ -32,6 +34,7 @@ _EXPORTS = {
     "point_cloud_from_depth": ".calibration",
     "OutputKind": ".outputs",
     "OUTPUT_KINDS": ".outputs",
+    "WrittenOutputs": ".outputs",
     "DEFAULT_OUTPUTS": ".outputs",
     "DEPTH_SUFFIXES": ".outputs",
     "check_outputs": ".outputs",
@@ -49,8 +52,10 @@ _EXPORTS = {
     "predict_video": ".video",
     "MOTORCYCLE_CALIBRATION": ".demo",
     "load_demo_pair": ".demo",
+    "atomic_write": ".atomic",
+    "remove_partial_files": ".atomic",
 }
-_SUBMODULES = ("pairs", "calibration", "outputs", "video", "demo")
+_SUBMODULES = ("pairs", "calibration", "outputs", "video", "demo", "atomic")
 
 __all__ = [*_EXPORTS, *_SUBMODULES]
 
