@@ -1,11 +1,13 @@
 # Everything a fresh machine needs: `make demo` and `make test` create the virtual environment,
-# install torch (the CPU wheel), build and install ltnet, then run.
+# install torch (the CPU wheel), build and install ltnet, then run. torch comes from the configured
+# sources where they hold it without the network (a find-links folder, as on CI), else from PyTorch's
+# CPU index where that answers (PyPI alone gives the CUDA build): build_support/torch_source.py.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 TORCH_VERSION := 2.13.0
 # The editable install records the package's file list, so new Python files need a reinstall too.
-SOURCES := pyproject.toml CMakeLists.txt $(wildcard csrc/*.cpp csrc/*.h) build_support/torch_requirement.py \
+SOURCES := pyproject.toml CMakeLists.txt $(wildcard csrc/*.cpp csrc/*.h) build_support/torch_requirement.py build_support/torch_source.py \
            $(shell find ltnet -name "*.py" -not -path "*/__pycache__/*")
 
 .PHONY: install demo test bench clean lint format
@@ -16,7 +18,7 @@ SOURCES := pyproject.toml CMakeLists.txt $(wildcard csrc/*.cpp csrc/*.h) build_s
 $(BIN)/.ltnet-installed: $(SOURCES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet torch==$(TORCH_VERSION)
+	$(BIN)/pip install --quiet torch==$(TORCH_VERSION) $$($(BIN)/python build_support/torch_source.py $(TORCH_VERSION))
 	$(BIN)/pip install --quiet "scikit-build-core>=1.2" cmake ninja
 	$(BIN)/pip install --quiet --no-build-isolation -e ".[test,demo]"
 	touch $@

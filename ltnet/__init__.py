@@ -19,8 +19,7 @@ from __future__ import annotations
 
 from ._extension import check_torch_version as _check_torch_version
 from ._lazy import lazy_exports
-
-__version__ = "0.1.0"
+from ._version import __version__
 
 _check_torch_version()
 
@@ -30,6 +29,8 @@ _EXPORTS = {
     "StereoMatcher": "ltnet.inference",
     "predict_folder": "ltnet.predict",
     "runtime_info": "ltnet.info",
+    "check_pair_order": "ltnet.pair_order",
+    "SwappedPairWarning": "ltnet.pair_order",
     # prediction I/O
     "read_pair": "ltnet.io.pairs",
     "pair_folders": "ltnet.io.pairs",
@@ -49,8 +50,8 @@ _EXPORTS = {
     "PreliminaryWeightsWarning": "ltnet.model.loading",
     "optimize_for_inference": "ltnet.model.optimize",
     # self-supervised adaptation to the user's camera (no ground truth)
-    "adapt_to_folder": "ltnet.train.adapt",
-    "adapt_to_pair": "ltnet.train.adapt",
+    "adapt_to_folder": "ltnet.train.adapt_folder",
+    "adapt_to_pair": "ltnet.adapt",
     # results
     "disparity_metrics": "ltnet.metrics",
     "colorize_disparity": "ltnet.visualize",

@@ -10,7 +10,13 @@ Two cues, both by-products of one forward pass (:meth:`ltnet.model.LTNet.forward
   where the right view's disparity there disagrees with d, or x - d leaves the image, the pixel
   is likely occluded or mismatched (the classic left-right check of SGBM).
 
-The confidence is the peak mass, upsampled to full resolution. ``python -m bench.confidence``
+The confidence is the peak mass, smoothed at 1/4 resolution by a 3 x 3 binomial filter and
+upsampled bilinearly to full resolution. The network's peak mass carries a period-2 pattern at
+1/4 resolution (one cell in four darker, left by the hourglass's stride-2 up-convolutions),
+which the upsampling alone showed as a grid of dots every 8 px in the confidence PNG; the
+binomial filter removes exactly that period (its response there is 0) and keeps the map's
+meaning: the sparsification AUC (mean EPE of the most confident 5-100 %) of the shipped weights
+went from 0.731 to 0.718 px on Motorcycle and 0.529 to 0.508 on Teddy. ``python -m bench.confidence``
 measured the cues: on Motorcycle, Teddy and the SceneFlow frame the peak mass alone ranks the
 errors best; multiplying in the left-right agreement (at any scale from 2 to 16 px) made every
 sparsification curve worse, so it stays a separate cue ("left_right", "product").
@@ -32,6 +38,16 @@ __all__ = ["LR_SCALE_PX", "CUES", "left_right_agreement", "confidence_from_views
 LR_SCALE_PX = 2.0
 # The cues confidence_from_views can return; the first is the confidence.
 CUES = ("peak_mass", "left_right", "product")
+# The 1-D binomial kernel whose outer product smooths the 1/4-resolution peak mass.
+BINOMIAL_3 = (0.25, 0.5, 0.25)
+
+
+def _smooth_period_two(mass: torch.Tensor) -> torch.Tensor:
+    """(B, 1, h, w) -> the same, filtered by the 3 x 3 binomial kernel (replicated borders): a
+    pattern of period 2 along either axis becomes its mean, a constant stays itself."""
+    kernel = torch.tensor(BINOMIAL_3, dtype=mass.dtype, device=mass.device)
+    kernel = (kernel[:, None] * kernel[None, :]).view(1, 1, 3, 3)
+    return F.conv2d(F.pad(mass, (1, 1, 1, 1), mode="replicate"), kernel)
 
 
 def left_right_agreement(disp: torch.Tensor, disp_right: torch.Tensor, scale: float = LR_SCALE_PX) -> torch.Tensor:
@@ -83,7 +99,8 @@ def confidence_from_views(views: dict[str, torch.Tensor], cue: str = CUES[0]) ->
     size = disp.shape[-2:]
     confidence = torch.ones_like(disp)
     if cue in ("product", "peak_mass"):
-        mass = F.interpolate(views["topk_mass"].float(), size=size, mode="bilinear", align_corners=False)
+        mass = _smooth_period_two(views["topk_mass"].float())
+        mass = F.interpolate(mass, size=size, mode="bilinear", align_corners=False)
         confidence = confidence * mass.clamp(0, 1)
     if cue in ("product", "left_right"):
         right = F.interpolate(views["disp_right_low"].float(), size=size, mode="bilinear", align_corners=False)

@@ -28,6 +28,7 @@ import torch.nn as nn
 from torch.nn.modules.conv import _ConvNd
 
 from .model.constants import (
+    COST_SCALE,
     DEFAULT_MAX_DISP,
     DISP_MULTIPLE,
     IMAGENET_MEAN,
@@ -39,6 +40,7 @@ from .model.constants import (
     replicate_border_,
     round_up,
 )
+from .model.cost_volume import VOLUME_CHANNELS
 from .model.loading import (
     NoDefaultWeightsWarning,
     PreliminaryWeightsWarning,
@@ -46,6 +48,7 @@ from .model.loading import (
     default_weights_available,
     load_model,
 )
+from .pair_order import PairOrder, SwappedPairWarning, warn_if_swapped
 from .precision import PRECISION_CHOICES, resolve_precision
 
 __all__ = [
@@ -54,7 +57,9 @@ __all__ = [
     "PRECISIONS",
     "NoDefaultWeightsWarning",
     "PreliminaryWeightsWarning",
+    "SwappedPairWarning",
     "StereoMatcher",
+    "check_search_range",
     "default_weights_available",
     "load_model",
 ]
@@ -136,6 +141,29 @@ def _disparity_and_confidence(network: nn.Module, left: torch.Tensor, right: tor
     return views["disp"], confidence_from_views(views)
 
 
+# check_order="first": only the first pair a matcher computes is checked for swapped views.
+CHECK_FIRST_PAIR = "first"
+
+
+def check_search_range(fn: str, max_disp: int, width: int, argument: str = "max_disp") -> None:
+    """A ValueError naming ``fn`` (when not empty) and ``argument`` unless the search range fits
+    an image ``width`` px wide: ``max_disp <= max(width, DEFAULT_MAX_DISP)``.
+
+    A disparity is below the image's width (the match ``x - d`` lies in the image), so a wider
+    range finds nothing more; it only pads the image to ``max_disp`` columns (the cost volume
+    shifts over that many), at the cost of memory and time: ``--max-disp 5000`` on a 640-px
+    pair ran 92 s and peaked at 16 GB. Up to the default range (192 px) is allowed at any
+    width, as small images have always been padded to it. Refused rather than clipped: the
+    range is the caller's setting, and clipping it would change the network between images.
+    """
+    limit = max(int(width), DEFAULT_MAX_DISP)
+    if max_disp > limit:
+        raise ValueError(
+            f"{fn + ': ' if fn else ''}{argument} {max_disp} is wider than the image ({width} px wide: its "
+            f"disparities are below {width}); give {argument} {limit} or less"
+        )
+
+
 def _check_scale(scale: Any) -> float:
     if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)):
         raise TypeError(f"StereoMatcher: scale must be a number, got {type(scale).__name__}")
@@ -175,7 +203,7 @@ class StereoMatcher:
             ~1e-4 px in fp32). False runs :attr:`model` itself. A model without convolutions
             (a stand-in) always runs as given. Default: True.
         adapt_steps: test-time adaptation: before predicting a pair, this many self-supervised
-            Adam steps on the pair itself (:func:`ltnet.train.adapt.adapt_to_pair`: photometric
+            Adam steps on the pair itself (:func:`ltnet.adapt.adapt_to_pair`: photometric
             reconstruction of each view from the other, BatchNorm frozen, the best weights by
             the photometric check kept), starting from :attr:`model` for every new pair. 0: none.
             Each step costs about two forward passes (``docs/adaptation.md``). Default: 0.
@@ -196,6 +224,13 @@ class StereoMatcher:
             it. The fast network searches at most the range it was trained with (192 px for the
             packaged weights): a larger ``max_disp * scale`` is refused. Default: None (the
             default model when no weights are given).
+        check_order: check cheaply (about 10 ms, :func:`ltnet.pair_order.check_pair_order`)
+            that left and right are not swapped, and warn
+            (:class:`~ltnet.pair_order.SwappedPairWarning`) when they look swapped: "first"
+            checks the first pair this matcher computes (one rig: its order holds for every
+            frame, and a real-time loop does not pay 10 ms a frame), True every pair (folders of
+            pairs from anywhere: :func:`ltnet.predict_folder` asks for it), False none.
+            Default: "first".
 
     Attributes:
         model: the underlying :class:`ltnet.model.LTNet` (eval mode) with the weights as loaded.
@@ -209,6 +244,8 @@ class StereoMatcher:
         network_max_disp: the network's range in the pixels it sees, ``max_disp * scale``
             rounded up to a multiple of 32.
         scale: the factor the pair is resized by before the network.
+        check_order: whether :meth:`compute` checks the pair's order.
+        last_pair_order: the :class:`~ltnet.pair_order.PairOrder` of the last pair checked, or None.
 
     :meth:`compute` calls on one matcher from several Python threads run one after the other
     (they share the input buffers).
@@ -238,6 +275,7 @@ class StereoMatcher:
         adapt_carry: bool = False,
         scale: float = 1.0,
         model: str | None = None,
+        check_order: bool | str = "first",
     ) -> None:
         if model is not None and model not in MODELS:
             raise ValueError(f"StereoMatcher: model must be one of {MODELS}, got {model!r}")
@@ -247,6 +285,7 @@ class StereoMatcher:
             raise ValueError(f"StereoMatcher: max_disp must be a positive int (pixels), got {max_disp}")
         self._set_options(precision, threads, optimize)
         self._set_adaptation(adapt_steps, adapt_carry)
+        self._set_check_order(check_order)
         self.scale = _check_scale(scale)
         self.trained = weights is not None or default_weights_available(model or "default")
         self.max_disp = int(max_disp)
@@ -271,6 +310,7 @@ class StereoMatcher:
         precision: str = "auto",
         threads: int | None = None,
         optimize: bool = True,
+        check_order: bool | str = "first",
     ) -> StereoMatcher:
         """Wrap a model that is already built (e.g. one just trained, or a stand-in in tests).
 
@@ -283,6 +323,7 @@ class StereoMatcher:
             precision: as in :class:`StereoMatcher`.
             threads: as in :class:`StereoMatcher`.
             optimize: as in :class:`StereoMatcher`.
+            check_order: as in :class:`StereoMatcher`.
         """
         if max_disp is None:
             max_disp = getattr(model, "max_disp", None)
@@ -292,6 +333,7 @@ class StereoMatcher:
         matcher.max_disp = matcher.network_max_disp = check_max_disp("StereoMatcher.from_model", max_disp)
         matcher._set_options(precision, threads, optimize)
         matcher._set_adaptation(0, False)
+        matcher._set_check_order(check_order)
         matcher.scale = 1.0
         matcher.trained = True
         matcher.model = model.eval()
@@ -316,6 +358,13 @@ class StereoMatcher:
             raise ValueError(f"StereoMatcher: {error}") from None
         self.threads = threads
         self.optimize = optimize
+
+    def _set_check_order(self, check_order: bool | str) -> None:
+        if not (isinstance(check_order, bool) or check_order == CHECK_FIRST_PAIR):
+            raise TypeError(f"StereoMatcher: check_order must be True, False or 'first', got {check_order!r}")
+        self.check_order = check_order
+        self.last_pair_order: PairOrder | None = None
+        self._order_checked = False
 
     def _set_adaptation(self, steps: int, carry: bool) -> None:
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
@@ -382,7 +431,8 @@ class StereoMatcher:
         self, left_rgb: np.ndarray, right_rgb: np.ndarray, return_confidence: bool
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """:meth:`compute` with test-time adaptation (``adapt_steps`` > 0)."""
-        from .train.adapt import adapt_to_pair, prepare_pair
+        from .adapt import adapt_to_pair
+        from .model.inputs import prepare_pair
 
         def tensor(rgb: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).unsqueeze(0)
@@ -418,6 +468,21 @@ class StereoMatcher:
         if limit < self.network_max_disp:
             np.minimum(disparity, np.float32(limit), out=disparity)
         return disparity
+
+    def _check_memory(self, padded: tuple[int, int]) -> None:
+        """The largest op of the forward pass, the geometry target volume (8 channels x D bins at
+        1/4 resolution: LTNet's, and FastLTNet's 4 with the copy of its expanded attention),
+        held against ltnet.ops' memory limit before the pair's first allocation."""
+        from .ops import check_output_bytes, geometry_target_volume_bytes  # the kernels load with the model
+
+        rows, columns = (side // COST_SCALE for side in padded)
+        bins = self.network_max_disp // COST_SCALE
+        # Meta tensors: shapes only, nothing allocated.
+        attention = torch.empty((1, VOLUME_CHANNELS, bins, rows, columns), device="meta")
+        target = torch.empty((1, VOLUME_CHANNELS, rows, columns), device="meta")
+        nbytes = geometry_target_volume_bytes(attention, target, "left", row_buffers=False)
+        what = f"the cost volume of {padded[1]} x {padded[0]} at max_disp {self.network_max_disp}"
+        check_output_bytes(f"StereoMatcher.compute: {what}", nbytes)
 
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """The network input size for an H x W pair: multiples of 32, and at least max_disp wide
@@ -461,10 +526,15 @@ class StereoMatcher:
             if value < 2:
                 raise ValueError(f"StereoMatcher.warmup: {name} must be >= 2, got {value}")
         blank = np.zeros((int(height), int(width), 3), dtype=np.uint8)
-        self.compute(blank, blank)
+        self.compute(blank, blank, check_order=False)
 
     def compute(
-        self, left: np.ndarray, right: np.ndarray, *, return_confidence: bool = False
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        *,
+        return_confidence: bool = False,
+        check_order: bool | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Disparity of the left view of a rectified pair (and, if asked, its confidence).
 
@@ -485,6 +555,9 @@ class StereoMatcher:
             return_confidence: also return the per-pixel confidence (:mod:`ltnet.confidence`:
                 the probability mass of the cost volume's top-k bins), from the same forward
                 pass. Default: False.
+            check_order: check that left and right are not swapped (a
+                :class:`~ltnet.pair_order.SwappedPairWarning` when they look it; the result in
+                :attr:`last_pair_order`). Default: None, as the matcher's :attr:`check_order` says.
 
         Returns:
             (H, W) float32 disparity in pixels of the left view, >= 0 (a new array: it does not
@@ -495,7 +568,11 @@ class StereoMatcher:
         Raises:
             TypeError: an image is not a numpy array or has another dtype (e.g. int64, bool).
             ValueError: the shapes differ, an image is smaller than 2 x 2 or not grey / RGB,
-                or a float image has values outside [0, 1], NaN or inf.
+                a float image has values outside [0, 1], NaN or inf, or ``max_disp`` is wider
+                than the image (:func:`check_search_range`).
+            ltnet.ops.OpMemoryLimitError: the cost volume, the forward pass's largest
+                allocation, would need more than the memory limit
+                (:func:`ltnet.ops.set_memory_limit`); checked before any allocation.
         """
         left_rgb = _prepare_image("left", left)
         right_rgb = _prepare_image("right", right)
@@ -508,6 +585,17 @@ class StereoMatcher:
             raise TypeError(
                 f"StereoMatcher.compute: return_confidence must be a bool, got {type(return_confidence).__name__}"
             )
+        if check_order is not None and not isinstance(check_order, bool):
+            raise TypeError(
+                f"StereoMatcher.compute: check_order must be a bool or None, got {type(check_order).__name__}"
+            )
+        check_search_range("StereoMatcher.compute", self.max_disp, left_rgb.shape[1])
+        if check_order is None:
+            check_order = self.check_order is True or (self.check_order == CHECK_FIRST_PAIR and not self._order_checked)
+        if check_order:
+            # stacklevel 3: the warning points at the caller of compute
+            self.last_pair_order = warn_if_swapped(left_rgb, right_rgb, self.max_disp, stacklevel=3)
+            self._order_checked = True
         if self.scale == 1.0:
             return self._compute_rgb(left_rgb, right_rgb, return_confidence)
         height, width = left_rgb.shape[:2]
@@ -532,10 +620,11 @@ class StereoMatcher:
         self, left_rgb: np.ndarray, right_rgb: np.ndarray, return_confidence: bool
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """:meth:`compute` on checked (H, W, 3) float32 RGB images, in the network's pixels."""
-        if self.adapt_steps:
-            return self._compute_adapted(left_rgb, right_rgb, return_confidence)
         height, width = left_rgb.shape[:2]
         padded = self.padded_size(height, width)
+        self._check_memory(padded)
+        if self.adapt_steps:
+            return self._compute_adapted(left_rgb, right_rgb, return_confidence)
         autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else contextlib.nullcontext()
         with self._lock:
             network = self.network  # built outside inference mode: its weights stay normal tensors

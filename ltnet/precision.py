@@ -4,7 +4,7 @@ inference (:func:`resolve_precision`) and for training and adaptation steps (:fu
 bf16 autocast is only fast where the CPU multiplies bfloat16 in hardware: AMX tiles (Sapphire
 Rapids and later) or AVX512-BF16 (Cooper Lake, Zen 4). Elsewhere oneDNN emulates it and bf16 is
 slower than fp32. Its accuracy bound (within 0.05 px EPE of fp32 on the validation pairs) is
-checked by ``tests/test_default_weights.py``; int8 is not offered yet.
+checked by ``tests/model/test_default_weights.py``; int8 is not offered yet.
 
 Every decision follows the instruction set oneDNN will actually run, not only the CPU's flags: a
 cap set with ``ONEDNN_MAX_CPU_ISA`` (or the older ``DNNL_MAX_CPU_ISA``) below AVX512_CORE_BF16

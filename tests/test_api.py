@@ -24,6 +24,8 @@ TOP_LEVEL = {
     "StereoMatcher": "ltnet.inference",
     "predict_folder": "ltnet.predict",
     "runtime_info": "ltnet.info",
+    "check_pair_order": "ltnet.pair_order",
+    "SwappedPairWarning": "ltnet.pair_order",
     "read_pair": "ltnet.io.pairs",
     "pair_folders": "ltnet.io.pairs",
     "find_pairs": "ltnet.io.pairs",
@@ -40,8 +42,8 @@ TOP_LEVEL = {
     "NoDefaultWeightsWarning": "ltnet.model.loading",
     "PreliminaryWeightsWarning": "ltnet.model.loading",
     "optimize_for_inference": "ltnet.model.optimize",
-    "adapt_to_folder": "ltnet.train.adapt",
-    "adapt_to_pair": "ltnet.train.adapt",
+    "adapt_to_folder": "ltnet.train.adapt_folder",
+    "adapt_to_pair": "ltnet.adapt",
     "disparity_metrics": "ltnet.metrics",
     "colorize_disparity": "ltnet.visualize",
     "export_onnx": "ltnet.export",
@@ -64,6 +66,7 @@ IO_NAMES = {
     "ltnet.io.pairs": (
         "IMAGE_SUFFIXES",
         "ImagePair",
+        "UnpairedImageWarning",
         "read_pair",
         "pair_folders",
         "find_pairs",
@@ -82,6 +85,7 @@ IO_NAMES = {
     "ltnet.io.outputs": (
         "OutputKind",
         "OUTPUT_KINDS",
+        "WrittenOutputs",
         "DEFAULT_OUTPUTS",
         "DEPTH_SUFFIXES",
         "check_outputs",
@@ -97,6 +101,7 @@ IO_NAMES = {
     ),
     "ltnet.io.video": ("VideoResult", "video_frames", "predict_video"),
     "ltnet.io.demo": ("MOTORCYCLE_CALIBRATION", "load_demo_pair"),
+    "ltnet.io.atomic": ("atomic_write", "remove_partial_files"),
 }
 
 
@@ -133,7 +138,7 @@ class TestTopLevel:
 class TestIo:
     def test_all_lists_every_submodule_name(self):
         expected = [name for names in IO_NAMES.values() for name in names]
-        assert ltnet.io.__all__ == [*expected, "pairs", "calibration", "outputs", "video", "demo"]
+        assert ltnet.io.__all__ == [*expected, "pairs", "calibration", "outputs", "video", "demo", "atomic"]
 
     @pytest.mark.parametrize("module, name", [(m, n) for m, names in IO_NAMES.items() for n in names])
     def test_each_name_is_the_object_of_its_submodule(self, module, name):

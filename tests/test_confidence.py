@@ -61,6 +61,34 @@ def test_the_confidence_is_the_peak_mass_at_full_resolution():
         confidence_from_views(_views(0.7), "entropy")
 
 
+def test_a_period_two_pattern_of_the_peak_mass_becomes_its_mean():
+    # One 1/4-resolution cell in four darker (what the shipped weights' peak mass shows): without
+    # smoothing the bilinear upsampling draws it as a grid of dots every 8 px.
+    mass = torch.full((1, 1, 12, 16), 0.9)
+    mass[..., ::2, 1::2] = 0.5
+    views = {"disp": torch.zeros(1, 1, 48, 64), "topk_mass": mass, "disp_right_low": torch.zeros(1, 1, 12, 16)}
+    confidence = confidence_from_views(views)[0, 0]
+    inner = confidence[8:-8, 8:-8]  # away from the replicated borders
+    assert torch.allclose(inner, torch.tensor(0.8), atol=1e-6)
+
+
+def _roughness(confidence: np.ndarray) -> float:
+    """Mean |second difference| along x and y: how much the map wiggles from pixel to pixel."""
+    return float(np.abs(np.diff(confidence, 2, axis=1)).mean() + np.abs(np.diff(confidence, 2, axis=0)).mean())
+
+
+def test_the_confidence_of_an_oakd_pair_is_smooth(oakd_dir):
+    left, right = (
+        cv2.resize(cv2.imread(str(oakd_dir / f"desk_{side}.png"))[..., ::-1], (320, 240), interpolation=cv2.INTER_AREA)
+        for side in ("left", "right")
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PreliminaryWeightsWarning)
+        _, confidence = StereoMatcher(threads=1).compute(left, right, return_confidence=True)
+    # measured with the shipped weights: 0.0010, against 0.0115 with the period-2 pattern left in
+    assert _roughness(confidence) < 0.003
+
+
 @pytest.fixture(scope="module")
 def random_matcher() -> StereoMatcher:
     torch.manual_seed(0)
@@ -164,6 +192,10 @@ class TestCommandLine:
         assert np.array_equal(np.isnan(disparity), confidence < 0.2)
 
     def test_min_confidence_out_of_range_is_a_usage_error(self, tmp_path, capsys):
-        argv = ["predict", "l.png", "r.png", "-o", str(tmp_path / "o.png"), "--min-confidence", "1.5"]
+        image = np.zeros((32, 64, 3), np.uint8)
+        for name in ("l.png", "r.png"):
+            cv2.imwrite(str(tmp_path / name), image)
+        argv = ["predict", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "o.png")]
+        argv += ["--min-confidence", "1.5"]
         assert main(argv) == 2
         assert "--min-confidence must be in [0, 1]" in capsys.readouterr().err

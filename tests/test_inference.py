@@ -10,6 +10,7 @@ import pytest
 import torch
 import torch.nn as nn
 
+import ltnet
 import ltnet.inference
 import ltnet.model.loading
 from ltnet.inference import (
@@ -539,3 +540,106 @@ class TestScale:
     def test_raises_on_a_bad_scale(self, scale, error, match):
         with pytest.raises(error, match=match):
             StereoMatcher(max_disp=32, scale=scale)
+
+
+def _grain_pair(shift: int, width: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """A texture of 4x4-pixel grains seen by a rectified pair: the right view shows it ``shift`` px
+    further left (a true disparity of ``shift``)."""
+    grains = (np.random.default_rng(3).random((24, (width + shift) // 4 + 1)) * 255).astype(np.uint8)
+    base = np.dstack([np.repeat(np.repeat(grains, 4, axis=0), 4, axis=1)] * 3)
+    return np.ascontiguousarray(base[:, :width]), np.ascontiguousarray(base[:, shift : shift + width])
+
+
+class TestPairOrder:
+    """compute checks that left and right are not swapped (ltnet.pair_order) and warns when they are."""
+
+    def test_a_swapped_pair_warns_at_the_callers_line_and_the_right_order_does_not(self):
+        from ltnet.pair_order import SwappedPairWarning
+
+        probe_matcher = StereoMatcher.from_model(Probe(), precision="fp32", check_order=True)
+        left, right = _grain_pair(12)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            probe_matcher.compute(left, right)
+            assert not probe_matcher.last_pair_order.swapped
+            probe_matcher.compute(right, left)
+        (warning,) = caught
+        assert warning.category is SwappedPairWarning and warning.filename == __file__
+        assert str(warning.message).startswith("left and right look swapped: 100% of the points matched")
+        assert "in the other order 100% would" in str(warning.message)
+        assert probe_matcher.last_pair_order.swapped and probe_matcher.last_pair_order.wrong_way > 0.9
+
+    def test_check_order_off_for_the_matcher_or_the_call(self):
+        left, right = _grain_pair(12)
+        quiet = StereoMatcher.from_model(Probe(), check_order=False)
+        checking = StereoMatcher.from_model(Probe())
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any warning fails
+            quiet.compute(right, left)
+            checking.compute(right, left, check_order=False)
+        assert quiet.last_pair_order is None and checking.last_pair_order is None
+        with pytest.warns(ltnet.SwappedPairWarning):
+            quiet.compute(right, left, check_order=True)
+
+    def test_first_checks_only_the_first_pair_and_true_every_pair(self):
+        left, right = _grain_pair(12)
+        first = StereoMatcher.from_model(Probe())  # the default: "first"
+        every = StereoMatcher.from_model(Probe(), check_order=True)
+        with pytest.warns(ltnet.SwappedPairWarning):
+            first.compute(right, left)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            first.compute(right, left)  # not checked again
+        for _ in range(2):
+            with pytest.warns(ltnet.SwappedPairWarning):
+                every.compute(right, left)
+
+    def test_warmup_does_not_check_its_blank_pair(self, probe_matcher):
+        probe_matcher.warmup(40, 70)
+        assert probe_matcher.last_pair_order is None
+
+    def test_check_order_must_be_a_bool(self, probe_matcher):
+        with pytest.raises(TypeError, match="StereoMatcher: check_order must be True, False or 'first', got 1"):
+            StereoMatcher.from_model(Probe(), check_order=1)
+        with pytest.raises(TypeError, match="StereoMatcher.compute: check_order must be a bool or None, got str"):
+            probe_matcher.compute(*rgb_pair(), check_order="yes")
+
+
+class TestSearchRange:
+    @pytest.mark.parametrize(
+        "max_disp, width, ok",
+        [(192, 100, True), (193, 100, False), (640, 640, True), (641, 640, False), (100000, 640, False)],
+    )
+    def test_a_range_may_not_pass_the_image_width_beyond_the_default(self, max_disp, width, ok):
+        if ok:
+            ltnet.inference.check_search_range("f", max_disp, width)
+            return
+        limit = max(width, 192)
+        message = (
+            rf"^f: max_disp {max_disp} is wider than the image \({width} px wide: .*give max_disp {limit} or less$"
+        )
+        with pytest.raises(ValueError, match=message):
+            ltnet.inference.check_search_range("f", max_disp, width)
+
+    def test_a_range_wider_than_the_image_is_refused_before_the_network_runs(self):
+        matcher = StereoMatcher.from_model(Probe(max_disp=1024))
+        with pytest.raises(ValueError, match=r"StereoMatcher.compute: max_disp 1024 is wider than the image \(300 px"):
+            matcher.compute(*rgb_pair(40, 300))
+        assert matcher.model.calls == []
+
+    def test_the_memory_estimate_is_checked_before_the_network_runs_naming_public_functions(self):
+        from ltnet.ops import OpMemoryLimitError, memory_limit
+
+        matcher = StereoMatcher.from_model(Probe(max_disp=64), check_order=False)
+        # 8 channels x 16 bins x (64 / 4) x (96 / 4) x 4 bytes for the padded 64 x 96 input
+        expected = 8 * 16 * 16 * 24 * 4
+        with memory_limit(expected - 1), pytest.raises(OpMemoryLimitError) as raised:
+            matcher.compute(*rgb_pair(40, 70))
+        message = str(raised.value)
+        what = "StereoMatcher.compute: the cost volume of 96 x 64 at max_disp 64"
+        assert message.startswith(f"{what}: this call would allocate {expected} bytes")
+        assert "ltnet.ops.set_memory_limit()" in message and "_limits" not in message
+        assert matcher.model.calls == []
+        with memory_limit(expected):
+            matcher.compute(*rgb_pair(40, 70))
+        assert len(matcher.model.calls) == 1

@@ -12,7 +12,8 @@ name        file                                             recognised by
 ==========  ===============================================  ===================================
 middlebury  Middlebury 2014 / ETH3D two-view ``calib.txt``   ``key=value`` lines
 stereodemo  stereodemo / OAK-D ``stereodemo_calibration``    a JSON object with ``fx``,
-            ``.json`` (fx, cx0, cx1, cy, baseline_meters)    ``baseline_meters``
+            ``.json`` (fx, cx0, cx1, cy, baseline_meters,    ``baseline_meters``
+            depth_range)
 opencv      OpenCV ``FileStorage`` YAML / XML with ``Q`` or  ``%YAML`` / ``<opencv_storage>``
             ``P1`` + ``P2`` from ``cv2.stereoRectify``
 kitti       KITTI ``calib_cam_to_cam.txt`` (``P_rect_02``,   ``calib_time:`` / ``P_rect_0N:``
@@ -21,6 +22,13 @@ kitti       KITTI ``calib_cam_to_cam.txt`` (``P_rect_02``,   ``calib_time:`` / `
 
 OpenCV calibrations carry the unit of the calibration target; ltnet reads the baseline as
 metres and warns when it is above :data:`PLAUSIBLE_BASELINE_M` (a target measured in mm).
+
+Depth maps and point clouds (:meth:`Calibration.depth`, :meth:`Calibration.point_cloud`) keep
+only the depths inside a range: the ``depth_range`` argument, else the calibration's own
+(:attr:`Calibration.depth_range`; stereodemo's JSON gives one), and never a pixel whose
+disparity + doffs is below :data:`MIN_DISPARITY_PX` (its depth has no upper bound). The rest are
+NaN in the depth map and absent from the point cloud. :func:`depth_from_disparity` is the bare
+formula, without the range.
 
 Adding a format is one reader ``(path) -> Calibration`` and one :class:`CalibrationFormat` entry
 in :data:`CALIBRATION_FORMATS`, whose ``recognises`` looks at the file's first characters.
@@ -38,8 +46,8 @@ from typing import Any
 import numpy as np
 
 from .._types import PathLike
-from ..data.formats import DataFormatError, _existing
-from ..visualize import _check_disparity
+from ..data.formats import DataFormatError, existing_file
+from ..visualize import check_disparity
 
 __all__ = [
     "Calibration",
@@ -48,6 +56,8 @@ __all__ = [
     "read_calibration",
     "read_middlebury_calib",
     "PLAUSIBLE_BASELINE_M",
+    "MIN_DISPARITY_PX",
+    "check_depth_range",
     "depth_from_disparity",
     "point_cloud_from_depth",
 ]
@@ -57,6 +67,28 @@ _MM_PER_M = 1000.0
 _UINT8_MAX = 255
 # read_calibration shows each format's recogniser this many characters of the file.
 _SNIFF_CHARS = 4096
+# Depth maps and point clouds keep no pixel whose disparity + doffs is below this. Within about
+# one pixel of zero the disparity is inside the network's typical error (about 1 px EPE on the
+# validation pairs), so its depth has no upper bound: a 0.01 px disparity is a point 100 x
+# focal x baseline away (thousands of km on an OAK-D). The farthest depth kept is thus
+# focal x baseline / 1 px (34 m on an OAK-D), or the depth range's far end when nearer.
+MIN_DISPARITY_PX = 1.0
+
+
+def check_depth_range(fn: str, depth_range: Any) -> tuple[float, float] | None:
+    """``depth_range`` as ``(near, far)`` floats in metres, or None; a TypeError / ValueError
+    naming ``fn`` unless it is None or two numbers with ``0 <= near < far`` (``far`` may be inf)."""
+    if depth_range is None:
+        return None
+    if isinstance(depth_range, (str, bytes)) or not hasattr(depth_range, "__len__") or len(depth_range) != 2:
+        raise TypeError(f"{fn}: depth_range must be (near, far) in metres or None, got {depth_range!r}")
+    near, far = depth_range
+    if not (_is_number(near) and _is_number(far)):
+        raise TypeError(f"{fn}: depth_range must be two numbers (near, far) in metres, got {depth_range!r}")
+    near, far = float(near), float(far)
+    if not (math.isfinite(near) and near >= 0 and far > near):
+        raise ValueError(f"{fn}: depth_range must be (near, far) metres with 0 <= near < far, got ({near:g}, {far:g})")
+    return near, far
 
 
 # ---------------------------------------------------------------------------------- geometry
@@ -76,7 +108,7 @@ def depth_from_disparity(disp: np.ndarray, focal: float, baseline: float, doffs:
         (H, W) float32 depth in the unit of ``baseline``; ``inf`` where ``disp + doffs <= 0``
         (at or beyond infinity), NaN where ``disp`` is not finite.
     """
-    disp = _check_disparity("depth_from_disparity", disp)
+    disp = check_disparity("depth_from_disparity", disp)
     for name, value in (("focal", focal), ("baseline", baseline)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"depth_from_disparity: {name} must be a positive number, got {value}")
@@ -154,6 +186,10 @@ class Calibration:
             (``(W - 1) / 2``, ``(H - 1) / 2``). Default: None.
         width, height: the image size the calibration was made for, or None for any size.
             Default: None.
+        depth_range: ``(near, far)`` in metres, the depths :meth:`depth` and
+            :meth:`point_cloud` keep (``0 <= near < far``, ``far`` may be inf), or None for any
+            (stereodemo's JSON gives one). Either way no pixel of disparity + doffs below
+            :data:`MIN_DISPARITY_PX` is kept. Default: None.
         source: where it came from (a file name), for messages. Default: None.
 
     Raises:
@@ -171,9 +207,12 @@ class Calibration:
     cy: float | None = None
     width: int | None = None
     height: int | None = None
+    depth_range: tuple[float, float] | None = None
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
+        # frozen: the checked tuple replaces what was given (a list from JSON, ints)
+        object.__setattr__(self, "depth_range", check_depth_range("Calibration", self.depth_range))
         for name in ("focal", "baseline_m", "doffs", "cx", "cy"):
             value = getattr(self, name)
             if value is None and name in ("cx", "cy"):
@@ -211,33 +250,68 @@ class Calibration:
             cy=(height - 1) / 2 if self.cy is None else self.cy,
         )
 
-    def depth(self, disparity: np.ndarray) -> np.ndarray:
-        """(H, W) disparity in pixels -> (H, W) float32 depth in metres (see
-        :func:`depth_from_disparity`: inf at or beyond infinity, NaN where disparity is not finite).
+    def depth_limits(self, depth_range: tuple[float, float] | None = None) -> tuple[float, float]:
+        """The (near, far) depths in metres that :meth:`depth` and :meth:`point_cloud` keep.
+
+        Args:
+            depth_range: (near, far) metres, overriding the calibration's :attr:`depth_range`;
+                None: the calibration's, else (0, inf).
+
+        Returns:
+            (near, far): far is at most ``focal * baseline_m / MIN_DISPARITY_PX`` (the depth
+            of the smallest disparity + doffs kept, :data:`MIN_DISPARITY_PX`).
+        """
+        given = check_depth_range("Calibration.depth_limits", depth_range)
+        near, far = given or self.depth_range or (0.0, math.inf)
+        return near, min(far, self.focal * self.baseline_m / MIN_DISPARITY_PX)
+
+    def depth(self, disparity: np.ndarray, depth_range: tuple[float, float] | None = None) -> np.ndarray:
+        """(H, W) disparity in pixels -> (H, W) float32 depth in metres, ``focal * baseline_m /
+        (disparity + doffs)`` (:func:`depth_from_disparity`) where it lies within
+        :meth:`depth_limits`, NaN elsewhere (outside the depth range, disparity + doffs below
+        :data:`MIN_DISPARITY_PX`, or the disparity not finite).
+
+        Args:
+            disparity: (H, W) disparity in pixels of the left view.
+            depth_range: (near, far) metres instead of the calibration's :attr:`depth_range`.
+                Default: None (the calibration's, else any depth).
 
         Raises:
-            ValueError: ``disparity`` is not (H, W), or the calibration is for another size.
+            ValueError: ``disparity`` is not (H, W), ``depth_range`` is not (near, far) with
+                0 <= near < far, or the calibration is for another size.
         """
-        disparity = _check_disparity("Calibration.depth", disparity)
+        disparity = check_disparity("Calibration.depth", disparity)
+        near, far = self.depth_limits(depth_range)
         self.for_size(*disparity.shape)
-        return depth_from_disparity(disparity, self.focal, self.baseline_m, self.doffs)
+        depth = depth_from_disparity(disparity, self.focal, self.baseline_m, self.doffs)
+        # Compared in float64: the pixel at exactly MIN_DISPARITY_PX stays.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            exact = self.focal * self.baseline_m / (disparity.astype(np.float64) + self.doffs)
+            kept = np.isfinite(depth) & (exact >= near) & (exact <= far)
+        depth[~kept] = np.nan
+        return depth
 
     def point_cloud(
-        self, disparity: np.ndarray, image: np.ndarray | None = None
+        self,
+        disparity: np.ndarray,
+        image: np.ndarray | None = None,
+        depth_range: tuple[float, float] | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The 3-D points in metres of every pixel with a finite positive depth.
+        """The 3-D points in metres of every pixel whose depth :meth:`depth` keeps.
 
         Args:
             disparity: (H, W) disparity in pixels of the left view.
             image: optional (H, W, 3) or (H, W) colours (the left image): uint8, or float in [0, 1].
+            depth_range: (near, far) metres instead of the calibration's :attr:`depth_range`.
+                Default: None (the calibration's, else any depth).
 
         Returns:
             (points, colors): (N, 3) float32 metres in the left camera's OpenCV frame, and
             (N, 3) uint8 RGB (None without ``image``); see :func:`point_cloud_from_depth`.
         """
-        disparity = _check_disparity("Calibration.point_cloud", disparity)
+        disparity = check_disparity("Calibration.point_cloud", disparity)
         resolved = self.for_size(*disparity.shape)
-        depth = resolved.depth(disparity)
+        depth = resolved.depth(disparity, depth_range)
         return point_cloud_from_depth(depth, resolved.focal, resolved.cx, resolved.cy, image)
 
 
@@ -266,7 +340,7 @@ def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
         DataFormatError: a line is not ``key=value``, a matrix is not 3x3, or cam0 or baseline is
             missing.
     """
-    path = _existing("read_middlebury_calib", path)
+    path = existing_file("read_middlebury_calib", path)
     calib: dict[str, Any] = {}
     int_keys = {"width", "height", "ndisp", "isint"}
     for number, line in enumerate(_read_text("read_middlebury_calib", path).splitlines(), start=1):
@@ -357,6 +431,7 @@ def _read_stereodemo(path: Path) -> Calibration:
         cy=float(values["cy"]),
         width=int(values["width"]) if sized else None,
         height=int(values["height"]) if sized else None,
+        depth_range=data.get("depth_range"),  # [near, far] metres, where the file gives one
         source=str(path),
     )
 
@@ -528,7 +603,7 @@ def read_calibration(path: PathLike, format: str | None = None) -> Calibration:
     fn = "read_calibration"
     if format is not None and format not in CALIBRATION_FORMATS:
         raise ValueError(f"{fn}: format must be one of {tuple(CALIBRATION_FORMATS)} or None, got {format!r}")
-    path = _existing(fn, path)
+    path = existing_file(fn, path)
     if format is not None:
         return _read_with(fn, CALIBRATION_FORMATS[format], path)
     with open(path, encoding="utf-8", errors="replace") as file:

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .._types import PathLike
+from .atomic import atomic_write
 
 if TYPE_CHECKING:
     import numpy as np
@@ -49,6 +50,7 @@ if TYPE_CHECKING:
 __all__ = [
     "OutputKind",
     "OUTPUT_KINDS",
+    "WrittenOutputs",
     "DEFAULT_OUTPUTS",
     "DEPTH_SUFFIXES",
     "check_outputs",
@@ -93,10 +95,15 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         OutputKind(
             "depth",
             "_depth.npy",
-            "depth in metres, .npy or .pfm by suffix; inf where disparity + doffs <= 0",
+            "depth in metres, .npy or .pfm by suffix; NaN outside the depth range and below 1 px disparity",
             needs_calibration=True,
         ),
-        OutputKind("ply", ".ply", "coloured point cloud in metres, OpenCV camera frame", needs_calibration=True),
+        OutputKind(
+            "ply",
+            ".ply",
+            "coloured point cloud in metres, OpenCV camera frame (the points inside the depth range)",
+            needs_calibration=True,
+        ),
         OutputKind(
             "confidence", "_confidence.png", "confidence in [0, 1], 8-bit grey PNG (255 = 1)", needs_confidence=True
         ),
@@ -107,6 +114,21 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
 DEFAULT_OUTPUTS = ("png",)
 # write_depth picks the format by suffix.
 DEPTH_SUFFIXES = (".npy", ".pfm")
+
+
+class WrittenOutputs(dict):
+    """What :func:`write_outputs` wrote: kind -> the file (a dict), and what depth and the point
+    cloud left out.
+
+    Attributes:
+        depth_limits: the (near, far) metres that ``depth`` and ``ply`` kept
+            (:meth:`Calibration.depth_limits`), or None when neither was written.
+        depth_left_out: the pixels with a disparity that they left out (NaN in the depth map, no
+            point in the PLY: outside ``depth_limits``), or None when neither was written.
+    """
+
+    depth_limits: tuple[float, float] | None = None
+    depth_left_out: int | None = None
 
 
 def check_outputs(
@@ -223,26 +245,47 @@ def write_npy(path: PathLike, disparity: np.ndarray) -> None:
         np.save(file, np.asarray(disparity, dtype=np.float32))
 
 
-def write_depth(path: PathLike, disparity: np.ndarray, calibration: Calibration) -> None:
-    """Write the depth of a disparity map in metres, as ``.npy`` or ``.pfm`` by the suffix.
+def _left_out(disparity: np.ndarray, depth: np.ndarray) -> int:
+    """Pixels with a disparity whose depth was dropped (NaN: outside the depth limits)."""
+    import numpy as np
+
+    return int((np.isfinite(disparity) & np.isnan(depth)).sum())
+
+
+def write_depth(
+    path: PathLike,
+    disparity: np.ndarray,
+    calibration: Calibration,
+    *,
+    depth_range: tuple[float, float] | None = None,
+) -> int:
+    """Write the depth of a disparity map in metres, as ``.npy`` or ``.pfm`` by the suffix:
+    NaN outside :meth:`Calibration.depth_limits` (see :meth:`Calibration.depth`).
 
     Args:
         path: the file, ending in .npy or .pfm.
         disparity: (H, W) disparity in pixels of the left view.
         calibration: the pair's calibration (its size, where it has one, must be H x W).
+        depth_range: (near, far) metres kept, instead of the calibration's ``depth_range``.
+            Default: None (the calibration's, else any depth).
+
+    Returns:
+        the number of pixels with a finite disparity left out (NaN in the file).
 
     Raises:
-        ValueError: another suffix, or the calibration is for another image size.
+        ValueError: another suffix, a bad ``depth_range``, or the calibration is for another
+            image size.
     """
     from ..data.formats import write_pfm
 
     path = Path(path)
     suffix = _depth_suffix("write_depth", path)
-    depth = calibration.depth(disparity)
+    depth = calibration.depth(disparity, depth_range)
     if suffix == ".pfm":
         write_pfm(path, depth)
     else:
         write_npy(path, depth)
+    return _left_out(disparity, depth)
 
 
 def write_point_cloud(
@@ -252,9 +295,10 @@ def write_point_cloud(
     image: np.ndarray | None = None,
     *,
     binary: bool = True,
-) -> None:
-    """Write the 3-D points (metres, OpenCV frame of the left camera) of every pixel with a
-    finite positive depth as a PLY file, coloured by ``image``.
+    depth_range: tuple[float, float] | None = None,
+) -> int:
+    """Write the 3-D points (metres, OpenCV frame of the left camera) of every pixel whose depth
+    lies within :meth:`Calibration.depth_limits` as a PLY file, coloured by ``image``.
 
     Args:
         path: the ``.ply`` file.
@@ -262,11 +306,19 @@ def write_point_cloud(
         calibration: the pair's calibration (see :meth:`Calibration.point_cloud`).
         image: optional (H, W, 3) or (H, W) left image: uint8, or float in [0, 1].
         binary: binary little-endian (compact) or ASCII. Default: True.
+        depth_range: (near, far) metres kept, instead of the calibration's ``depth_range``.
+            Default: None (the calibration's, else any depth).
+
+    Returns:
+        the number of pixels with a finite disparity left out (no point in the file).
     """
+    import numpy as np
+
     from ..visualize import write_ply
 
-    points, colors = calibration.point_cloud(disparity, image)
+    points, colors = calibration.point_cloud(disparity, image, depth_range)
     write_ply(path, points, colors, binary=binary)
+    return int(np.isfinite(np.asarray(disparity)).sum()) - len(points)
 
 
 def needs_confidence(kinds: str | Iterable[str], min_confidence: float | None = None) -> bool:
@@ -307,10 +359,12 @@ def write_outputs(
     paths: Mapping[str, PathLike] | None = None,
     confidence: np.ndarray | None = None,
     min_confidence: float | None = None,
-) -> dict[str, Path]:
+    depth_range: tuple[float, float] | None = None,
+) -> WrittenOutputs:
     """Write one disparity map as every kind asked for (see the table of :mod:`ltnet.io.outputs`).
 
-    Everything is checked before the first file is written; missing folders are created.
+    Everything is checked before the first file is written; missing folders are created. Each
+    file is written whole or not at all (:func:`ltnet.io.atomic.atomic_write`).
 
     Args:
         disparity: (H, W) disparity in pixels of the left view.
@@ -328,13 +382,17 @@ def write_outputs(
             ``min_confidence``. Default: None.
         min_confidence: pixels of lower confidence are invalid in every output (NaN, 0, black,
             no point). Default: None (every pixel valid).
+        depth_range: (near, far) metres that ``depth`` and ``ply`` keep, instead of the
+            calibration's ``depth_range`` (see :meth:`Calibration.depth_limits`). Default: None
+            (the calibration's, else any depth; never below 1 px of disparity).
 
     Returns:
-        kind -> the file written, in :data:`OUTPUT_KINDS` order.
+        a :class:`WrittenOutputs`: kind -> the file written, in :data:`OUTPUT_KINDS` order, with
+        the pixels that ``depth`` and ``ply`` left out.
 
     Raises:
-        ValueError / TypeError: a kind, path, the disparity or the calibration is invalid, or
-            the calibration is for another image size (the message names it).
+        ValueError / TypeError: a kind, path, the disparity, the calibration or the depth range
+            is invalid, or the calibration is for another image size (the message names it).
         OSError: a file cannot be written.
     """
     import numpy as np
@@ -356,15 +414,20 @@ def write_outputs(
         raise ValueError(f"{fn}: the confidence outputs and min_confidence need confidence= (the confidence map)")
     if min_confidence is not None:
         disparity = np.where(confidence >= min_confidence, disparity, np.float32(np.nan)).astype(np.float32)
+    written = WrittenOutputs()
     if calibration is not None and any(OUTPUT_KINDS[name].needs_calibration for name in names):
         calibration = calibration.for_size(*disparity.shape)  # a wrong size fails before any file
+        written.depth_limits = calibration.depth_limits(depth_range)  # so does a bad range
+        written.depth_left_out = _left_out(disparity, calibration.depth(disparity, depth_range))
     writers = {
         "png": lambda path: write_disparity_png(path, disparity, vmax=vmax),
         "npy": lambda path: write_npy(path, disparity),
         "pfm": lambda path: write_pfm(path, disparity),
         "png16": lambda path: write_kitti_disparity(path, disparity),
-        "depth": lambda path: write_depth(path, disparity, calibration),
-        "ply": lambda path: write_point_cloud(path, disparity, calibration, image, binary=ply_binary),
+        "depth": lambda path: write_depth(path, disparity, calibration, depth_range=depth_range),
+        "ply": lambda path: write_point_cloud(
+            path, disparity, calibration, image, binary=ply_binary, depth_range=depth_range
+        ),
         "confidence": lambda path: write_confidence_png(path, confidence),
         "confidence_npy": lambda path: write_npy(path, confidence),
     }
@@ -372,5 +435,7 @@ def write_outputs(
     for path in files.values():
         path.parent.mkdir(parents=True, exist_ok=True)
     for name, path in files.items():
-        writers[name](path)
-    return files
+        with atomic_write(path) as temporary:  # a kill leaves the whole file or none
+            writers[name](temporary)
+    written.update(files)
+    return written

@@ -25,6 +25,7 @@ Shape letters: H x W image size.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,11 +35,37 @@ import numpy as np
 from .._types import PathLike
 from ..data.formats import read_image
 
-__all__ = ["IMAGE_SUFFIXES", "ImagePair", "read_pair", "pair_folders", "find_pairs", "read_pair_list", "check_pairs"]
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "ImagePair",
+    "UnpairedImageWarning",
+    "read_pair",
+    "pair_folders",
+    "find_pairs",
+    "read_pair_list",
+    "check_pairs",
+]
 
 
 # Image files considered in folders (what cv2.imread decodes), compared in lower case.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+# An unpaired-image warning names this many images, and counts the rest.
+UNPAIRED_NAMED = 5
+
+
+class UnpairedImageWarning(UserWarning):
+    """An image of a folder of pairs has no partner and is skipped (the warning names it)."""
+
+
+def _warn_unpaired(fn: str, where: str, unpaired: list[str]) -> None:
+    """One UnpairedImageWarning naming the first UNPAIRED_NAMED of ``unpaired``, at the caller's caller."""
+    if not unpaired:
+        return
+    named = ", ".join(unpaired[:UNPAIRED_NAMED])
+    if len(unpaired) > UNPAIRED_NAMED:
+        named += f" and {len(unpaired) - UNPAIRED_NAMED} more"
+    count = f"{len(unpaired)} image{'s' * (len(unpaired) != 1)}"
+    warnings.warn(f"{fn}: {count} in {where} without a partner, skipped: {named}", UnpairedImageWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)
@@ -114,8 +141,9 @@ def _folder(fn: str, argument: str, path: PathLike) -> Path:
 def pair_folders(left_dir: PathLike, right_dir: PathLike) -> list[ImagePair]:
     """Pair the same-named images of two folders: ``left_dir/x.png`` with ``right_dir/x.png``.
 
-    Images of ``left_dir`` (suffixes :data:`IMAGE_SUFFIXES`, any case) without a same-named
-    file in ``right_dir`` are left out; sub-folders are not searched.
+    Images (suffixes :data:`IMAGE_SUFFIXES`, any case) of either folder without a same-named
+    file in the other are left out, with an :class:`UnpairedImageWarning` naming them;
+    sub-folders are not searched.
 
     Args:
         left_dir: the folder of left images.
@@ -135,14 +163,18 @@ def pair_folders(left_dir: PathLike, right_dir: PathLike) -> list[ImagePair]:
         raise ValueError(
             f"{fn}: left_dir and right_dir are the same folder ({left_dir}): every image would be paired with itself"
         )
-    pairs = []
-    for left in sorted(left_dir.iterdir()):
-        if left.suffix.lower() in IMAGE_SUFFIXES and left.is_file():
-            right = right_dir / left.name
-            if right.is_file():
-                pairs.append(ImagePair(left.stem, left, right))
+    pairs, unpaired = [], []
+    names = {path.name for path in _images(left_dir)}
+    for left in _images(left_dir):
+        right = right_dir / left.name
+        if right.is_file():
+            pairs.append(ImagePair(left.stem, left, right))
+        else:
+            unpaired.append(f"{left} (no {right})")
+    unpaired += [f"{right} (no {left_dir / right.name})" for right in _images(right_dir) if right.name not in names]
     if not pairs:
         raise ValueError(f"{fn}: no same-named images in {left_dir} and {right_dir}")
+    _warn_unpaired(fn, f"{left_dir} and {right_dir}", unpaired)
     return check_pairs(pairs, str(left_dir))
 
 
@@ -188,12 +220,26 @@ def _middlebury_pairs(folder: Path) -> list[ImagePair]:
     return pairs
 
 
+def _one_view_scenes(folder: Path) -> list[str]:
+    """The scene folders of ``folder`` with one of Middlebury's two views: ``name/im0.png (no im1)``."""
+    scenes = []
+    for scene in sorted(p for p in folder.iterdir() if p.is_dir()):
+        views = {p.stem.lower(): p for p in _images(scene)}
+        present = [view for view in MIDDLEBURY_VIEWS if view in views]
+        if len(present) == 1:
+            missing = next(view for view in MIDDLEBURY_VIEWS if view not in views)
+            scenes.append(f"{scene.name}/{views[present[0]].name} (no {missing})")
+    return scenes
+
+
 def find_pairs(folder: PathLike) -> list[ImagePair]:
     """The pairs of one folder, found by their names (the layouts of :mod:`ltnet.io.pairs`).
 
     Looks for KITTI's ``image_2/`` and ``image_3/`` sub-folders, Middlebury scene folders (each
     with ``im0`` and ``im1``), and files named ``x_left`` / ``x_right``, ``x_L`` / ``x_R`` or
-    ``left_x`` / ``right_x`` (any case, any image suffix). Exactly one layout must match.
+    ``left_x`` / ``right_x`` (any case, any image suffix). Exactly one layout must match. The
+    images it leaves out (no partner, or no name of the layout; Middlebury scenes with one view)
+    are named in an :class:`UnpairedImageWarning`.
 
     Raises:
         NotADirectoryError: ``folder`` does not exist or is a file.
@@ -218,7 +264,12 @@ def find_pairs(folder: PathLike) -> list[ImagePair]:
     if len(layouts) > 1:
         counts = "; ".join(f"{name}: {len(pairs)} pairs" for name, pairs in layouts.items())
         raise ValueError(f"{fn}: {folder} matches several layouts ({counts}); give the pairs with --pairs LIST")
-    (pairs,) = layouts.values()
+    ((layout, pairs),) = layouts.items()
+    if layout.startswith("files named"):  # every other image of the folder
+        paired = {path for pair in pairs for path in (pair.left, pair.right)}
+        _warn_unpaired(fn, str(folder), [path.name for path in _images(folder) if path not in paired])
+    elif layout.startswith("Middlebury"):  # the scene folders with one view
+        _warn_unpaired(fn, str(folder), _one_view_scenes(folder))
     return check_pairs(pairs, str(folder))
 
 

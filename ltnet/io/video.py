@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .._types import PathLike
+from .atomic import atomic_write, commit, partial_path
 
 __all__ = ["VideoResult", "video_frames", "predict_video"]
 
@@ -27,6 +28,10 @@ __all__ = ["VideoResult", "video_frames", "predict_video"]
 FALLBACK_FPS = 10.0
 # Video containers OpenCV writes with the mp4v codec.
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+# A clip's colour scale: the COLOR_PERCENTILE of its first COLOR_FRAMES frames' disparities, then
+# fixed for the rest of the clip (a scale per frame would flicker; max_disp left indoor OAK-D
+# frames, at 10-60 px against 192, almost all blue).
+COLOR_FRAMES = 5
 
 
 @dataclass
@@ -39,6 +44,7 @@ class VideoResult:
         inference_seconds: time in :meth:`StereoMatcher.compute` alone.
         video: the disparity video written.
         npy_dir: the folder of per-frame disparities, or None.
+        vmax: the disparity drawn with the last colour throughout the video.
     """
 
     frames: int
@@ -46,6 +52,7 @@ class VideoResult:
     inference_seconds: float
     video: Path
     npy_dir: Path | None
+    vmax: float | None = None
 
     @property
     def fps(self) -> float:
@@ -123,12 +130,15 @@ def predict_video(
     Args:
         left: the left video, or the side-by-side video.
         right: the right video, or None with ``side_by_side``.
-        out: the disparity video (``.mp4``, ``.avi``, ``.mov`` or ``.mkv``; mp4v codec).
+        out: the disparity video (``.mp4``, ``.avi``, ``.mov`` or ``.mkv``; mp4v codec), written
+            to a temporary name and renamed when complete (an interrupted run leaves none, and a
+            video cannot be appended to: a new run starts from the first frame).
         matcher: the :class:`~ltnet.inference.StereoMatcher`. Default: None, ``StereoMatcher()``.
         side_by_side: ``left`` holds both views, left half and right half.
         npy_dir: also write ``npy_dir/000000.npy``, ... (float32 disparity per frame).
-        vmax: the disparity of the last colour, the same for every frame. Default: the matcher's
-            ``max_disp`` (so that colours mean the same disparity throughout).
+        vmax: the disparity of the last colour, the same for every frame. Default: None, the
+            99th percentile of the first :data:`COLOR_FRAMES` frames' disparities, then fixed
+            for the clip (colours mean the same disparity throughout, and span the scene's).
         progress: show a progress bar with the frame rate on stderr.
 
     Returns:
@@ -157,7 +167,8 @@ def predict_video(
     fps = rates[0] or FALLBACK_FPS
     frames = video_frames(left, right, side_by_side=side_by_side)
     matcher = StereoMatcher() if matcher is None else matcher
-    scale = float(vmax if vmax is not None else matcher.max_disp)
+    scale = None if vmax is None else float(vmax)
+    pending: list[np.ndarray] = []  # the first frames' disparities, until the scale is fixed
     out.parent.mkdir(parents=True, exist_ok=True)
     if npy_dir is not None:
         npy_dir = Path(npy_dir)
@@ -167,24 +178,61 @@ def predict_video(
 
         frames = tqdm(frames, desc="ltnet predict --video", unit="frame", file=sys.stderr)
     writer = None
+    partial = partial_path(out)  # renamed to out once every frame is in: a video cannot be resumed
+
+    def write(disparities: list[np.ndarray]) -> None:
+        nonlocal writer
+        for disparity in disparities:
+            if writer is None:
+                height, width = disparity.shape
+                writer = cv2.VideoWriter(str(partial), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+                if not writer.isOpened():
+                    raise OSError(f"{fn}: cannot write the video {out}")
+            writer.write(cv2.cvtColor(colorize_disparity(disparity, vmax=scale), cv2.COLOR_RGB2BGR))
+
+    # One rig: the first frame's order holds for the clip, so only it is checked for swapped views.
+    first, later = ({"check_order": True}, {"check_order": False}) if isinstance(matcher, StereoMatcher) else ({}, {})
     start, inference, count = time.perf_counter(), 0.0, 0
     try:
         for left_frame, right_frame in frames:
             t0 = time.perf_counter()
-            disparity = matcher.compute(left_frame, right_frame)
+            disparity = matcher.compute(left_frame, right_frame, **(later if count else first))
             inference += time.perf_counter() - t0
-            if writer is None:
-                height, width = disparity.shape
-                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-                if not writer.isOpened():
-                    raise OSError(f"{fn}: cannot write the video {out}")
-            writer.write(cv2.cvtColor(colorize_disparity(disparity, vmax=scale), cv2.COLOR_RGB2BGR))
             if npy_dir is not None:
-                np.save(npy_dir / f"{count:06d}.npy", disparity)
+                with atomic_write(npy_dir / f"{count:06d}.npy") as temporary:
+                    np.save(temporary, disparity)
             count += 1
+            if scale is None:
+                pending.append(disparity)
+                if len(pending) < COLOR_FRAMES:
+                    continue
+                scale = _clip_color_scale(pending, matcher.max_disp)
+                disparity, pending = pending, []
+                write(disparity)
+            else:
+                write([disparity])
+        if pending:  # a clip shorter than COLOR_FRAMES
+            scale = _clip_color_scale(pending, matcher.max_disp)
+            write(pending)
+    except BaseException:
+        if writer is not None:
+            writer.release()
+            writer = None
+        partial.unlink(missing_ok=True)  # no partial video under any name
+        raise
     finally:
         if writer is not None:
             writer.release()
     if count == 0:
         raise ValueError(f"{fn}: {left} has no frames")
-    return VideoResult(count, time.perf_counter() - start, inference, out, npy_dir)
+    commit(partial, out)
+    return VideoResult(count, time.perf_counter() - start, inference, out, npy_dir, scale)
+
+
+def _clip_color_scale(disparities: list[np.ndarray], fallback: float) -> float:
+    """The COLOR_PERCENTILE of the disparities' finite values; ``fallback`` where that is not > 0."""
+    from ..visualize import COLOR_PERCENTILE
+
+    values = np.concatenate([d[np.isfinite(d)].ravel() for d in disparities])
+    scale = float(np.percentile(values, COLOR_PERCENTILE)) if values.size else 0.0
+    return scale if scale > 0 else float(fallback)
