@@ -3,9 +3,9 @@
     python -m bench.accuracy                          # the shipped default weights
     python -m bench.accuracy --weights runs/x/final.pt --pairs teddy --json out.json
 
-The pairs are :mod:`bench.validation`'s: Motorcycle (Middlebury 2014, full size as scikit-image
+The pairs are :mod:`ltnet.train.validation`'s: Motorcycle (Middlebury 2014, full size as scikit-image
 ships it), Teddy (Middlebury 2003, quarter size) and the SceneFlow sample frame. LTNet runs
-through StereoMatcher in fp32 and bf16. SGBM is DESIGN.md section 5's setting: 3-way, block 5,
+through StereoMatcher in fp32 and bf16. SGBM is :mod:`ltnet.sgbm`'s setting: 3-way, block 5,
 P1/P2 = 8/32 x 3 x 25, the disparity range rounded up from the ground-truth maximum, holes filled
 from the background (the smaller of the nearest valid disparities to the left and right on the
 row). Metrics: EPE, bad-1/2/3 (%), D1 (%), on every pixel with ground truth; time of one call
@@ -14,31 +14,27 @@ after a warm-up.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 from ltnet.inference import StereoMatcher
 from ltnet.precision import bf16_inference_supported
+from ltnet.train.validation import PAIR_NAMES, load_pairs, pair_metrics, sgbm_reference
 
-from ._timing import machine_info, machine_record, print_table, write_json
-from .validation import PAIR_NAMES, load_pairs, score, sgbm_reference
+from .harness import add_max_disp, add_threads, add_weights, new_parser, print_table, write_json
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
-    parser.add_argument("--pairs", nargs="+", default=list(PAIR_NAMES), choices=PAIR_NAMES)
-    parser.add_argument("--max-disp", type=int, default=192)
-    parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument(
-        "--scales", type=float, nargs="+", default=[1.0, 1.25], help="StereoMatcher scales to score (default 1 1.25)"
-    )
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    add_weights(parser)
+    parser.add_argument("--pairs", nargs="+", default=list(PAIR_NAMES), choices=PAIR_NAMES, help="validation pairs")
+    add_max_disp(parser)
+    add_threads(parser, omitted="the process's setting")
+    parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.25], help="StereoMatcher scales to score")
     args = parser.parse_args(argv)
     rows = []
 
     def add(pair, name, disp, seconds):
-        m = score(disp, pair)
+        m = pair_metrics(disp, pair)
         rows.append(
             {
                 "pair": pair.name,
@@ -80,15 +76,7 @@ def main(argv: list[str] | None = None) -> None:
             ("seconds", "time s", ".2f"),
         ],
     )
-    write_json(
-        args.json,
-        {
-            "machine": machine_info(),
-            "machine_record": machine_record(args.threads),
-            "weights": args.weights,
-            "rows": rows,
-        },
-    )
+    write_json(args.json, {"weights": args.weights, "rows": rows}, threads=args.threads)
 
 
 if __name__ == "__main__":

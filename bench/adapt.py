@@ -1,4 +1,4 @@
-"""Test-time adaptation (ltnet.train.adapt) on real pairs with ground truth, beside StereoSGBM.
+"""Test-time adaptation (ltnet.adapt) on real pairs with ground truth, beside StereoSGBM.
 
     python -m bench.adapt                      # shipped weights, 10 / 30 / 100 steps, SGBM
     python -m bench.adapt --choices            # design choices at 30 steps (one factor at a time)
@@ -8,7 +8,7 @@ Pairs: Motorcycle (Middlebury 2014 as scikit-image ships it, 741 x 500, ground t
 finite) and Teddy (Middlebury 2003 quarter size, 450 x 375, ``disp2.png`` / 4, 0 = unknown,
 from the shared data folder). Ground truth only scores; adaptation never sees it (the SGBM
 row's search range comes from it, as in ``bench.accuracy``; the SGBM anchors of the adaptation
-take theirs from the network's own starting prediction, ``ltnet.train.adapt.sgbm_anchors``).
+take theirs from the network's own starting prediction, ``ltnet.sgbm.sgbm_anchors``).
 
 The steps table runs one adaptation of the longest step count and reads the shorter ones off
 its callback: the weights after k updates are what ``adapt_to_pair(steps=k)`` would end with,
@@ -21,34 +21,35 @@ other work runs, while the scores do not depend on it.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import os
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
-from ltnet.io.demo import load_demo_pair
+from ltnet.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
 from ltnet.metrics import disparity_metrics
 from ltnet.model import load_model
 from ltnet.precision import autocast_precision
-from ltnet.train.adapt import DEFAULT_LR, DEFAULT_PARAMETERS, DEFAULT_PRECISION, adapt_to_pair, default_loss
-from ltnet.train.distill import sgbm_disparity
+from ltnet.sgbm import sgbm_disparity
+from ltnet.train import validation
+from ltnet.train.validation import fill_from_background
 
-from ._timing import machine_info, machine_record, print_table, write_json
-from .validation import fill_from_background
+from .harness import (
+    add_max_disp,
+    add_precision,
+    add_threads,
+    add_weights,
+    machine_info,
+    new_parser,
+    print_table,
+    write_json,
+)
 
-SHARED = Path(os.environ.get("LTNET_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-TEDDY = SHARED / "data" / "samples" / "middlebury2003" / "teddy"
-# Middlebury 2003 stores disparities times 4 in 8-bit PNGs; 0 = unknown.
-TEDDY_DISP_SCALE = 4.0
 PAIRS = ("motorcycle", "teddy")
 STEP_COUNTS = (10, 30, 100)
 CHOICE_STEPS = 30
@@ -97,22 +98,13 @@ CHOICES: dict[str, dict[str, Any]] = {
 
 
 def load_pair(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(left, right, gt, valid): (H, W, 3) uint8 RGB images, (H, W) float32 ground truth in
-    pixels and its (H, W) bool mask."""
-    if name == "motorcycle":
-        left, right, gt = load_demo_pair()
-        valid = np.isfinite(gt) & (np.nan_to_num(gt, posinf=0.0) > 0)
-        return left, right, np.where(valid, gt, 0.0).astype(np.float32), valid
-    if name == "teddy":
-        images = []
-        for file in ("im2.png", "im6.png"):
-            image = cv2.imread(str(TEDDY / file), cv2.IMREAD_COLOR)
-            if image is None:
-                raise FileNotFoundError(f"bench.adapt: cannot read {TEDDY / file} (set LTNET_SHARED)")
-            images.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-        raw = cv2.imread(str(TEDDY / "disp2.png"), cv2.IMREAD_UNCHANGED)
-        return images[0], images[1], raw.astype(np.float32) / TEDDY_DISP_SCALE, raw > 0
-    raise ValueError(f"bench.adapt: unknown pair {name!r}, expected one of {PAIRS}")
+    """(left, right, gt, valid) of a validation pair (:func:`ltnet.train.validation.load_pair`,
+    from ``$LTNET_SHARED`` or ../shared): (H, W, 3) uint8 RGB images, (H, W) float32 ground
+    truth in pixels and its (H, W) bool mask."""
+    if name not in PAIRS:
+        raise ValueError(f"bench.adapt: unknown pair {name!r}, expected one of {PAIRS}")
+    pair = validation.load_pair(name)
+    return pair.left, pair.right, pair.gt, pair.valid
 
 
 def to_tensor(image: np.ndarray) -> torch.Tensor:
@@ -272,16 +264,15 @@ def choices_table(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
-    parser.add_argument("--max-disp", type=int, default=192)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--precision", default=DEFAULT_PRECISION, choices=("auto", "fp32", "bf16"))
+    parser = new_parser(__doc__)
+    add_weights(parser)
+    add_max_disp(parser)
+    add_threads(parser, 2)
+    add_precision(parser, DEFAULT_PRECISION)
     parser.add_argument("--pairs", default=",".join(PAIRS), help=f"comma-separated, from {PAIRS}")
     parser.add_argument("--steps", default=",".join(map(str, STEP_COUNTS)), help="step counts of the steps table")
     parser.add_argument("--choices", action="store_true", help="run the design-choice table instead")
     parser.add_argument("--only", default=None, help=f"comma-separated choices, from {tuple(CHOICES)}")
-    parser.add_argument("--json", default=None)
     parser.add_argument("--verbose", action="store_true", help="print every step's check value and time")
     args = parser.parse_args(argv)
     global VERBOSE
@@ -290,9 +281,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     model = load_model(args.weights, max_disp=args.max_disp)
     pairs = [Pair(name) for name in args.pairs.split(",")]
+    machine = machine_info()
     info = {
-        "machine": machine_info(),
-        "machine_record": machine_record(args.threads),
         "threads": args.threads,
         "weights": args.weights or "default",
         "max_disp": args.max_disp,
@@ -306,7 +296,11 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"unknown choices {unknown}; known: {tuple(CHOICES)}")
         payload = {**info, "steps": CHOICE_STEPS, "choices": {n: CHOICES[n] for n in names}}
         rows = choices_table(
-            model, pairs, names, args.precision, on_row=lambda rows: write_json(args.json, {**payload, "rows": rows})
+            model,
+            pairs,
+            names,
+            args.precision,
+            on_row=lambda rows: write_json(args.json, {**payload, "rows": rows}, threads=args.threads, machine=machine),
         )
         columns = [("choice", "choice", "")]
         for pair in pairs:
@@ -334,7 +328,7 @@ def main(argv: list[str] | None = None) -> None:
             ("seconds", "time s", ".1f"),
         ],
     )
-    write_json(args.json, {**info, "rows": rows})
+    write_json(args.json, {**info, "rows": rows}, threads=args.threads, machine=machine)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@
     python -m bench.confidence --weights W --precision fp32 --json out.json
 
 On the validation pairs with ground truth (Motorcycle, Teddy, the SceneFlow frame:
-:mod:`bench.validation`), for the confidence and for each of its two cues alone
+:mod:`ltnet.train.validation`), for the confidence and for each of its two cues alone
 (:data:`ltnet.confidence.CUES`): the EPE of the more confident half of the pixels against the
 rest (the ratio: how much worse the less confident half is), and the sparsification curve: the EPE
 of the pixels kept when only the most confident fraction is kept, beside the oracle that keeps
@@ -14,16 +14,14 @@ over the fractions; lower is better, the oracle's is the floor.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
 from ltnet.confidence import CUES, confidence_from_views
 from ltnet.inference import StereoMatcher, _fill_network_input, _prepare_image
+from ltnet.train.validation import load_pairs
 
-from ._timing import machine_info, machine_record, print_table, write_json
-from .validation import load_pairs
+from .harness import add_max_disp, add_precision, add_threads, add_weights, new_parser, print_table, write_json
 
 KEPT_FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
@@ -48,12 +46,11 @@ def sparsification(error: np.ndarray, order: np.ndarray) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
-    parser.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
-    parser.add_argument("--max-disp", type=int, default=192)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    add_weights(parser)
+    add_precision(parser, "auto")
+    add_max_disp(parser)
+    add_threads(parser, 2)
     args = parser.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -105,14 +102,13 @@ def main(argv: list[str] | None = None) -> None:
     write_json(
         args.json,
         {
-            "machine": machine_info(),
-            "machine_record": machine_record(args.threads),
             "weights": args.weights,
             "precision": matcher.precision,
             "kept_fractions": KEPT_FRACTIONS,
             "rows": rows,
             "curves": curves,
         },
+        threads=args.threads,
     )
 
 

@@ -13,14 +13,12 @@ could write for the op (module PLAIN below), which is what their goals are measu
 
 from __future__ import annotations
 
-import argparse
-
 import torch
 
 import ltnet.ops as ops
 from ltnet.ops import reference
 
-from ._timing import machine_info, machine_record, measure, print_table, write_json
+from .harness import add_threads, machine_info, measure, new_parser, print_table, write_json
 
 SHAPES = {
     # name: (B, H, W, D) at feature resolution (1/4 of the image)
@@ -164,10 +162,9 @@ def run(shapes: list[str], threads: list[int], min_time: float) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = new_parser(__doc__)
     parser.add_argument("--quick", action="store_true", help="inference shape, 2 threads, short timing")
-    parser.add_argument("--threads", type=int, nargs="+", default=None, help="thread counts (default: 1 2)")
-    parser.add_argument("--json", default=None, help="also write the results as JSON to this path")
+    add_threads(parser, many=True, omitted="1 2; 2 with --quick")
     args = parser.parse_args(argv)
     shapes = [next(iter(SHAPES))] if args.quick else list(SHAPES)
     threads = args.threads or ([2] if args.quick else [1, 2])
@@ -201,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
             ("meets_goal", "met", ""),
         ],
     )
-    write_json(args.json, {"machine": info, "machine_record": machine_record(threads), "rows": rows})
+    write_json(args.json, {"rows": rows}, threads=threads, machine=info)
 
 
 if __name__ == "__main__":

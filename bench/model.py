@@ -14,7 +14,7 @@ into the convolutions); "optimised unfused" the same without the fusion (``fuse=
 
 The real-time rows (``--realtime``: only those) time what a user runs, ``StereoMatcher`` on numpy
 images (the packaged weights, ``precision="auto"``), for the default and the fast model, against
-OpenCV's StereoSGBM (3-way, the validation set's settings: ``ltnet.train.distill.sgbm_disparity``
+OpenCV's StereoSGBM (3-way, the validation set's settings: ``ltnet.sgbm.sgbm_disparity``
 without the left-right check) in the same process with the same threads, on the Motorcycle pair
 resized to each size; "x SGBM" is row time / SGBM time. The fast model's GFLOP and its time per
 part (forward hooks on the optimised network's parts; "operators and glue" is the rest) follow.
@@ -28,7 +28,6 @@ AMX machine they were no faster than the optimised eager network (docs/latency.m
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import statistics
 import time
@@ -39,7 +38,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from ltnet.model import LTNet
 from ltnet.precision import bf16_inference_supported
 
-from ._timing import machine_info, machine_record, measure, print_table, write_json
+from .harness import add_threads, machine_info, measure, new_parser, print_table, write_json
 
 SIZES = {"320x640/64": (320, 640, 64), "384x1248/192": (384, 1248, 192)}
 
@@ -159,7 +158,7 @@ def realtime_rows(sizes: list[str], threads_list: list[int], min_time: float) ->
     import cv2
 
     from ltnet.inference import StereoMatcher
-    from ltnet.train.distill import sgbm_disparity
+    from ltnet.sgbm import sgbm_disparity
 
     rows, parts = [], []
     previous = cv2.getNumThreads()
@@ -206,11 +205,10 @@ def realtime_rows(sizes: list[str], threads_list: list[int], min_time: float) ->
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--min-time", type=float, default=2.0, help="seconds of timing per row (default 2)")
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES), help="HxW/max_disp")
+    add_threads(parser, [1, 2], many=True)
+    parser.add_argument("--min-time", type=float, default=2.0, help="seconds of timing per row")
     parser.add_argument("--no-compile", action="store_true", help="leave out the torch.compile rows")
     parser.add_argument("--realtime", action="store_true", help="only the real-time rows (SGBM, fast, default)")
     args = parser.parse_args(argv)
@@ -287,14 +285,7 @@ def main(argv: list[str] | None = None) -> None:
         ],
     )
     write_json(
-        args.json,
-        {
-            "machine": info,
-            "machine_record": machine_record(args.threads),
-            "realtime_rows": realtime,
-            "fast_parts": parts,
-            "rows": rows,
-        },
+        args.json, {"realtime_rows": realtime, "fast_parts": parts, "rows": rows}, threads=args.threads, machine=info
     )
 
 

@@ -19,7 +19,6 @@ per module call, nothing at this scale.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import statistics
 import time
@@ -32,7 +31,7 @@ import torch
 from ltnet.model import LTNet
 from ltnet.model.optimize import optimize_for_inference
 
-from ._timing import machine_info, machine_record, print_table, write_json
+from .harness import add_max_disp, add_threads, machine_info, new_parser, parse_size, print_table, write_json
 
 OPS = ("correlation_volumes", "geometry_target_volume", "topk_soft_argmin", "forward_warp")
 OTHER, TOTAL = "other", "total"
@@ -148,21 +147,15 @@ def profile(model: LTNet, precision: str, left: torch.Tensor, right: torch.Tenso
     return {part: statistics.median(r.get(part, 0.0) for r in runs) * 1e3 for part in runs[0]}
 
 
-def _parse_size(text: str) -> tuple[int, int]:
-    height, _, width = text.partition("x")
-    return int(height), int(width)
-
-
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--size", default="320x640", help="HxW, multiples of 32 (default 320x640)")
-    parser.add_argument("--max-disp", type=int, default=64, help="default 64")
-    parser.add_argument("--threads", type=int, nargs="+", default=[2], help="default 2")
-    parser.add_argument("--repeats", type=int, default=3, help="timed forwards per configuration (default 3)")
-    parser.add_argument("--configs", nargs="+", default=None, help="names of the configurations to run (default all)")
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    parser.add_argument("--size", default="320x640", help="HxW, multiples of 32")
+    add_max_disp(parser, 64)
+    add_threads(parser, [2], many=True)
+    parser.add_argument("--repeats", type=int, default=3, help="timed forwards per configuration")
+    parser.add_argument("--configs", nargs="+", default=None, help="names of the configurations to run (omitted: all)")
     args = parser.parse_args(argv)
-    height, width = _parse_size(args.size)
+    height, width = parse_size(args.size)
     info = machine_info()
     print(f"LTNet per-module profile on {info['cpu']}, torch {info['torch']}, commit {info['commit']}")
     print(f"{height}x{width}, max_disp {args.max_disp}, median of {args.repeats} forwards, milliseconds (share)")
@@ -198,14 +191,9 @@ def main(argv: list[str] | None = None) -> None:
         torch.set_num_threads(previous)
     write_json(
         args.json,
-        {
-            "machine": info,
-            "machine_record": machine_record(args.threads),
-            "size": [height, width],
-            "max_disp": args.max_disp,
-            "repeats": args.repeats,
-            "results": results,
-        },
+        {"size": [height, width], "max_disp": args.max_disp, "repeats": args.repeats, "results": results},
+        threads=args.threads,
+        machine=info,
     )
 
 

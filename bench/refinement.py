@@ -16,8 +16,6 @@ multiply-add. Random weights: latency does not depend on them.
 
 from __future__ import annotations
 
-import argparse
-
 import torch
 import torch.nn.functional as F
 
@@ -25,7 +23,7 @@ from ltnet.model import LTNet
 from ltnet.model.optimize import optimize_for_inference
 from ltnet.model.refinement import REFINE_DILATIONS, REFINE_LEAKY_SLOPE
 
-from ._timing import machine_info, machine_record, measure, print_table, write_json
+from .harness import add_threads, machine_info, measure, new_parser, parse_size, print_table, write_json
 
 CHANNELS = 32
 
@@ -86,12 +84,11 @@ def module_ms(height: int, width: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--size", default="320x640", help="HxW (default 320x640)")
-    parser.add_argument("--threads", type=int, default=2, help="default 2")
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    parser.add_argument("--size", default="320x640", help="HxW")
+    add_threads(parser, 2)
     args = parser.parse_args(argv)
-    height, width = (int(v) for v in args.size.split("x"))
+    height, width = parse_size(args.size)
     torch.set_num_threads(args.threads)
     info = machine_info()
     print(f"refinement parts on {info['cpu']}, torch {info['torch']}, {args.threads} threads, {height}x{width}, bf16")
@@ -110,13 +107,9 @@ def main(argv: list[str] | None = None) -> None:
     print_table(rows, columns)
     write_json(
         args.json,
-        {
-            "machine": info,
-            "machine_record": machine_record(args.threads),
-            "size": [height, width],
-            "threads": args.threads,
-            "rows": rows,
-        },
+        {"size": [height, width], "threads": args.threads, "rows": rows},
+        threads=args.threads,
+        machine=info,
     )
 
 

@@ -24,15 +24,13 @@ near 90 px, docs/default_weights.md).
 
 from __future__ import annotations
 
-import argparse
-
 import cv2
 import numpy as np
 
 from ltnet.inference import StereoMatcher
+from ltnet.train.validation import PAIR_NAMES, ValidationPair, load_pairs, sgbm_reference
 
-from ._timing import machine_info, machine_record, print_table, write_json
-from .validation import PAIR_NAMES, ValidationPair, load_pairs, sgbm_reference
+from .harness import add_max_disp, add_threads, add_weights, new_parser, print_table, write_json
 
 REGIONS = ("occluded", "disparity edges", "low texture", "rest")
 DISPARITY_BIN = 32
@@ -100,14 +98,15 @@ def region_rows(pair: ValidationPair, disps: dict[str, np.ndarray], by: str = "r
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--weights", default=None, help="LTNet weights (default: the shipped ones)")
-    parser.add_argument("--pairs", nargs="+", default=["motorcycle", "teddy"], choices=PAIR_NAMES)
-    parser.add_argument("--max-disp", type=int, default=192)
-    parser.add_argument("--scale", type=float, default=1.0, help="StereoMatcher's scale (default 1)")
-    parser.add_argument("--by", choices=("region", "disparity"), default="region", help="default region")
-    parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    add_weights(parser)
+    parser.add_argument(
+        "--pairs", nargs="+", default=["motorcycle", "teddy"], choices=PAIR_NAMES, help="validation pairs"
+    )
+    add_max_disp(parser)
+    parser.add_argument("--scale", type=float, default=1.0, help="StereoMatcher's scale")
+    parser.add_argument("--by", choices=("region", "disparity"), default="region", help="rows per region or per bin")
+    add_threads(parser, omitted="the process's setting")
     args = parser.parse_args(argv)
     matcher = StereoMatcher(args.weights, max_disp=args.max_disp, threads=args.threads, scale=args.scale)
     rows = []
@@ -129,16 +128,7 @@ def main(argv: list[str] | None = None) -> None:
             ("sgbm_points", "SGBM", ".2f"),
         ],
     )
-    write_json(
-        args.json,
-        {
-            "machine": machine_info(),
-            "machine_record": machine_record(args.threads),
-            "weights": args.weights,
-            "scale": args.scale,
-            "rows": rows,
-        },
-    )
+    write_json(args.json, {"weights": args.weights, "scale": args.scale, "rows": rows}, threads=args.threads)
 
 
 if __name__ == "__main__":

@@ -8,14 +8,13 @@
 Per generator, over ``--pairs`` seeds (one thread, CPU time of ``generate``, after warm-up pairs
 that also fill the texture caches): the median render time per pair; the deciles of the left
 disparity as fractions of max_disp; the fraction of left pixels occluded in the right view
-(1 - nocc); the 1 px-shift texture measure of tests/test_synthetic.py (mean |right_clean sampled
+(1 - nocc); the 1 px-shift texture measure of tests/data/test_synthetic.py (mean |right_clean sampled
 1 px off the ground truth - left_clean| over non-occluded pixels, median over pairs), over all
 such pixels and over those off the sky (disparity > 0).
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Sequence
 
@@ -26,7 +25,7 @@ from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
 from ltnet.train.config import parse_key_value
 from ltnet.visualize import colorize_disparity
 
-from ._timing import machine_info, machine_record, print_table, write_json
+from .harness import add_max_disp, new_parser, print_table, write_json
 
 
 def shift_detail(pair: dict, shift: float = 1.0) -> tuple[float, float]:
@@ -92,25 +91,25 @@ def montage(config: SyntheticConfig, seeds: Sequence[int], path: str, scale: flo
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pairs", type=int, default=16, help="seeds per generator (default 16)")
-    parser.add_argument("--size", type=int, nargs=2, default=(256, 512), metavar=("H", "W"))
-    parser.add_argument("--max-disp", type=float, default=192.0)
+    parser = new_parser(__doc__)
+    parser.add_argument("--pairs", type=int, default=16, help="seeds per generator")
+    parser.add_argument("--size", type=int, nargs=2, default=(256, 512), metavar=("H", "W"), help="pair size")
+    add_max_disp(parser, 192.0, type=float, help="the generators' largest disparity in pixels")
     parser.add_argument(
         "--arg",
         action="append",
         type=parse_key_value,
-        default=[],
+        default=None,
         metavar="KEY=VALUE",
         help="a SyntheticConfig field for v2, as --dataset-arg takes it (repeatable)",
     )
-    parser.add_argument("--montage", default=None, help="write a montage of 8 v2 pairs here and stop")
-    parser.add_argument("--montage-seeds", type=int, nargs="+", default=list(range(8)))
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--montage", default=None, metavar="PATH", help="write a montage of 8 v2 pairs here and stop")
+    parser.add_argument("--montage-seeds", type=int, nargs="+", default=list(range(8)), help="the montage's seeds")
     args = parser.parse_args(argv)
+    v2_args = dict(args.arg or ())  # a None default: the help shows no empty default
     cv2.setNumThreads(1)
     base = dict(height=args.size[0], width=args.size[1], max_disp=args.max_disp)
-    v2 = SyntheticConfig(**base, scene="v2", **dict(args.arg))
+    v2 = SyntheticConfig(**base, scene="v2", **v2_args)
     if args.montage:
         montage(v2, args.montage_seeds, args.montage)
         return
@@ -135,12 +134,10 @@ def main(argv: list[str] | None = None) -> None:
     write_json(
         args.json,
         {
-            "machine": machine_info(),
-            "machine_record": machine_record(),
             "size": args.size,
             "max_disp": args.max_disp,
             "pairs": args.pairs,
-            "v2_args": dict(args.arg),
+            "v2_args": v2_args,
             "rows": rows,
         },
     )

@@ -26,7 +26,6 @@ if everything but convolution took no time at all.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import tempfile
 import time
@@ -40,7 +39,7 @@ from ltnet.train.config import make_config
 from ltnet.train.objectives import SupervisedObjective
 from ltnet.train.trainer import Trainer
 
-from ._timing import machine_info, machine_record, print_table, write_json
+from .harness import add_threads, machine_info, new_parser, print_table, write_json
 
 SIZES = {"2x256x512": (2, 256, 512), "2x192x384": (2, 192, 384)}
 MAX_DISP = 192
@@ -237,13 +236,14 @@ def print_profiles(rows: list[dict[str, Any]]) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
-    parser.add_argument("--precisions", nargs="+", default=["bf16", "fp32"], choices=["fp32", "bf16"])
-    parser.add_argument("--steps", type=int, default=5, help="timed steps per configuration (default 5)")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--workers", type=int, default=1, help="DataLoader workers of ours (default 1)")
-    parser.add_argument("--json", default=None)
+    parser = new_parser(__doc__)
+    parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES), help="batch x H x W")
+    parser.add_argument(
+        "--precisions", nargs="+", default=["bf16", "fp32"], choices=["fp32", "bf16"], help="training precisions"
+    )
+    parser.add_argument("--steps", type=int, default=5, help="timed steps per configuration")
+    add_threads(parser, 2)
+    parser.add_argument("--workers", type=int, default=1, help="DataLoader workers of ours")
     parser.add_argument("--profile", action="store_true", help="profile one step of each and group its time")
     args = parser.parse_args(argv)
     info = machine_info()
@@ -301,14 +301,7 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print_profiles(rows)
     write_json(
-        args.json,
-        {
-            "machine": info,
-            "machine_record": machine_record(args.threads),
-            "threads": args.threads,
-            "max_disp": MAX_DISP,
-            "rows": rows,
-        },
+        args.json, {"threads": args.threads, "max_disp": MAX_DISP, "rows": rows}, threads=args.threads, machine=info
     )
 
 

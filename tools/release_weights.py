@@ -4,9 +4,10 @@
     python tools/release_weights.py runs/stage3/ema_step_00001200.pt runs/release_score.json \\
         --data "..." --training "..." --steps 3300
 
-The record (checkpoint metadata) holds the validation scores of bench.checkpoints (fp32 and bf16
-per pair, the OAK-D proxy, the score against StereoSGBM and SGBM's own numbers), so that
-tests/test_default_weights.py can check the shipped file reproduces them. docs/default_weights.md
+The record (checkpoint metadata) holds the validation scores that bench.checkpoints writes with
+:mod:`ltnet.train.validation` (fp32 and bf16 per pair, the OAK-D proxy, the score against
+StereoSGBM and SGBM's own numbers), so that
+tests/model/test_default_weights.py can check the shipped file reproduces them. docs/default_weights.md
 says which run and snapshot each shipped file came from.
 """
 
