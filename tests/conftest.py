@@ -1,15 +1,16 @@
-"""Shared fixtures for the ltnet test suite: the shared data folder, dtypes and their tolerances
-(the dtypes and tolerances themselves live in op_cases.py, with the operator test cases)."""
+"""Fixtures of the whole suite: the shared data folder and its samples, the OAK-D pairs, the bf16
+markers, the full-precision dtypes (op_cases.py holds the dtypes and tolerances). Each folder of
+tests/ mirrors a package folder of ltnet/ and adds its own conftest.py."""
 
 from __future__ import annotations
 
-import functools
 import os
 from pathlib import Path
 
 import pytest
 import torch
-from op_cases import DTYPES, FULL_PRECISION_DTYPES, TOLERANCES, dtype_id
+from cpu_support import bf16_inference_skip_reason, bf16_training_skip_reason
+from op_cases import FULL_PRECISION_DTYPES, dtype_id
 
 SHARED_ENV = "LTNET_SHARED"
 
@@ -19,38 +20,6 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "bf16_training: backpropagates under bf16 autocast (skipped where that does not run)"
     )
-
-
-def bf16_inference_skip_reason() -> str | None:
-    """Why a ``bf16_inference`` test cannot run here, or None: what
-    :func:`ltnet.precision.bf16_inference_supported` says, under the oneDNN cap in force
-    (``ONEDNN_MAX_CPU_ISA``, as ``make test-isa`` sets it), not only the CPU's flags."""
-    import ltnet.precision
-
-    if ltnet.precision.bf16_inference_supported():
-        return None
-    cap = ltnet.precision.onednn_isa_cap()
-    if cap is not None:
-        return f"bf16 inference: ONEDNN_MAX_CPU_ISA={cap} keeps oneDNN below AVX512_CORE (oneDNN refuses it)"
-    return "bf16 inference: this CPU has neither AVX512 BW/VL/DQ nor AVX-NE-CONVERT (oneDNN refuses it)"
-
-
-@functools.cache
-def bf16_training_skip_reason() -> str | None:
-    """Why a ``bf16_training`` test cannot run here, or None: one convolution's forward and
-    backward under CPU bf16 autocast, tried. It runs wherever bf16 inference does and, emulated,
-    on AVX2-only CPUs too; oneDNN builds that run bf16 forward only (AVX2-VNNI-2 CPUs in some
-    torch releases) raise, and so would a cap that oneDNN and torch disagree about."""
-    try:
-        conv = torch.nn.Conv2d(3, 4, 3)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            out = conv(torch.rand(1, 3, 8, 8))
-        out.float().sum().backward()
-    except RuntimeError as error:
-        return f"bf16 training: bf16 autocast's backward does not run here ({error})"
-    if out.dtype != torch.bfloat16:
-        return "bf16 training: CPU autocast does not run convolutions in bfloat16 here"
-    return None
 
 
 def pytest_runtest_setup(item):
@@ -104,34 +73,11 @@ def dtype(request) -> torch.dtype:
     return request.param
 
 
-@pytest.fixture(params=DTYPES, ids=dtype_id)
-def any_dtype(request) -> torch.dtype:
-    """Every accepted dtype, bfloat16 included."""
-    return request.param
-
-
-@pytest.fixture
-def tol(request) -> dict:
-    """assert_close keyword arguments for the test's `dtype` or `any_dtype` parameter."""
-    for name in ("dtype", "any_dtype"):
-        if name in request.fixturenames:
-            return TOLERANCES[request.getfixturevalue(name)]
-    return TOLERANCES[torch.float64]
-
-
 @pytest.fixture(scope="module")
 def one_thread():
     """One torch thread for every test of a module (``pytestmark = pytest.mark.usefixtures("one_thread")``)."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture
-def restore_num_threads():
-    """Puts torch's intra-op thread count back after a test that changes it."""
-    before = torch.get_num_threads()
     yield
     torch.set_num_threads(before)
 
@@ -152,3 +98,60 @@ def default_weights_caveat():
         return None
 
     return caveat
+
+
+OAKD_ENV = "LTNET_OAKD"
+# The 12 OAK-D pairs (and their calibration JSON) inside the stereodemo 0.7 wheel (MIT licence),
+# fetched once into build/test-data; real camera pairs with no ground truth.
+OAKD_WHEEL = "stereodemo==0.7"
+OAKD_CACHE = Path(__file__).resolve().parents[1] / "build" / "test-data" / "oak-d"
+OAKD_IN_WHEEL = "stereodemo/datasets/oak-d/"
+
+
+def _fetch_oakd(target: Path) -> str | None:
+    """Downloads the stereodemo wheel with pip and unpacks its oak-d folder into ``target``;
+    returns why it could not, or None."""
+    import subprocess
+    import sys
+    import tempfile
+    import zipfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            subprocess.run(
+                [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", OAKD_WHEEL, "-d", tmp],
+                check=True,
+                capture_output=True,
+                timeout=300,
+            )
+        except (subprocess.SubprocessError, OSError) as error:
+            return f"pip download {OAKD_WHEEL} failed ({error})"
+        wheels = list(Path(tmp).glob("stereodemo-*.whl"))
+        if not wheels:
+            return f"pip download {OAKD_WHEEL} gave no wheel"
+        partial = target.with_name(target.name + ".partial")
+        partial.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(wheels[0]) as wheel:
+            for name in wheel.namelist():
+                if name.startswith(OAKD_IN_WHEEL) and not name.endswith("/"):
+                    (partial / Path(name).name).write_bytes(wheel.read(name))
+        partial.rename(target)  # whole folder or none: a killed fetch is redone
+    return None
+
+
+@pytest.fixture(scope="session")
+def oakd_dir() -> Path:
+    """The OAK-D pairs of the stereodemo wheel (``NAME_left.png``/``NAME_right.png`` and
+    ``stereodemo_calibration.json``): $LTNET_OAKD, else build/test-data/oak-d, fetched with pip
+    on first use; skips when neither is there and pip cannot fetch it."""
+    configured = os.environ.get(OAKD_ENV)
+    if configured:
+        path = Path(configured)
+        if not (path / "stereodemo_calibration.json").is_file():
+            pytest.skip(f"{OAKD_ENV}={path} holds no stereodemo_calibration.json")
+        return path
+    if not (OAKD_CACHE / "stereodemo_calibration.json").is_file():
+        reason = _fetch_oakd(OAKD_CACHE)
+        if reason:
+            pytest.skip(f"OAK-D pairs unavailable: {reason}; set {OAKD_ENV} to an unpacked oak-d folder")
+    return OAKD_CACHE

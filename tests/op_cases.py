@@ -1,4 +1,4 @@
-"""Operator test cases and tolerances, shared by every tests/test_ops_*.py module.
+"""Operator test cases and tolerances, shared by every tests/ops/test_*.py module.
 
 One home for what the op tests have in common (the contract is docs/operators.md):
 

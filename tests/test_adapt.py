@@ -1,4 +1,4 @@
-"""Test-time adaptation (ltnet.train.adapt) on a small random LTNet and tiny pairs."""
+"""Test-time adaptation (ltnet.adapt) on a small random LTNet and tiny pairs."""
 
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from ltnet.adapt import PARAMETER_SETS, adapt_to_pair
 from ltnet.inference import _fill_network_input
+from ltnet.losses.photometric import SelfSupervisedLoss
 from ltnet.model import LTNet
-from ltnet.train.adapt import PARAMETER_SETS, adapt_to_pair, prepare_pair, sgbm_anchors
-from ltnet.train.photometric import SelfSupervisedLoss
+from ltnet.model.inputs import prepare_pair
+from ltnet.sgbm import sgbm_anchors
 
 MAX_DISP = 32
 HEIGHT, WIDTH = 30, 60  # padded to 32 x 64 inside

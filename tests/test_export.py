@@ -21,6 +21,7 @@ import ltnet.export
 from ltnet.cli import main
 from ltnet.export import INPUT_NAMES, OUTPUT_NAMES, export_onnx
 from ltnet.model import LTNet
+from ltnet.model.loading import load_published
 
 HEIGHT, WIDTH, MAX_DISP = 64, 128, 32
 # onnxruntime against the PyTorch model (native ops, BatchNorms unfolded), pixels.
@@ -37,7 +38,7 @@ def golden(shared_dir):
     if not (golden_dir / "io_128x256.pt").is_file():
         pytest.skip(f"golden data not found in {golden_dir}")
     io = torch.load(golden_dir / "io_128x256.pt", weights_only=True)
-    model = LTNet.from_official(
+    model = load_published(
         golden_dir / "published_seed7_maxdisp64.pt",
         max_disp=MAX_DISP,
         warp_rounding="nearest",

@@ -299,7 +299,7 @@ def test_the_decisions_follow_the_onednn_cap(monkeypatch, no_cap, amx_cpu, cap, 
 
 
 def test_the_bf16_inference_marker_follows_the_cap(monkeypatch, no_cap, amx_cpu):
-    from conftest import bf16_inference_skip_reason
+    from cpu_support import bf16_inference_skip_reason
 
     assert bf16_inference_skip_reason() is None
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")

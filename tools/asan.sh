@@ -4,8 +4,8 @@
 # environment and build folder of their own, then runs the operator tests under it with the
 # sanitizer runtime preloaded into Python. Fails on a test failure or on any sanitizer report.
 #
-#   tools/asan.sh                      # tests/test_ops_*.py
-#   tools/asan.sh tests/test_ops_properties.py -k warp      # any pytest arguments
+#   tools/asan.sh                      # tests/ops/test_*.py
+#   tools/asan.sh tests/ops/test_properties.py -k warp      # any pytest arguments
 #
 # Environment: ASAN_VENV (default build/asan-venv), ASAN_BUILD_DIR (default build/asan),
 # PYTHON (python3, to create the venv), TORCH_VERSION (2.13.0), CXX (c++; GCC: the runtime
@@ -46,7 +46,7 @@ done
 # Reports go to files (pytest captures stderr, and a process that halts loses what it captured);
 # subprocesses the tests start inherit all of this.
 rm -rf "$REPORTS" && mkdir -p "$REPORTS"
-[ $# -gt 0 ] || set -- tests/test_ops_*.py
+[ $# -gt 0 ] || set -- tests/ops/test_*.py
 status=0
 env LD_PRELOAD="$LIBASAN $LIBSTDCXX" \
   ASAN_OPTIONS="detect_leaks=0:halt_on_error=1:log_path=$REPORTS/asan" \

@@ -2,7 +2,7 @@
 # One build, several torch releases: builds ONE ltnet wheel against the torch of the build venv
 # (the Makefile's .venv, torch 2.13.0), then for each release in TORCH_VERSIONS installs that torch
 # and the same wheel into a venv of its own (build/abi/venv-<version>) and runs the operator tests
-# (tests/test_ops_*.py) there, from a copy of the tests outside the source tree, so that the
+# (tests/ops/test_*.py) there, from a copy of the tests outside the source tree, so that the
 # installed ltnet (and its _C library) is the one imported, not ./ltnet. Writes build/abi/report.txt
 # (torch versions, the wheel's name and sha256, the pytest summaries) and prints it; fails if any
 # release fails.
@@ -59,7 +59,8 @@ for version in $TORCH_VERSIONS; do
   # The tests run from a copy outside the source tree: nothing there is called ltnet, so the
   # installed package is imported. The check below fails the run if it is not.
   tests=$(mktemp -d "${TMPDIR:-/tmp}/ltnet-abi-tests.XXXXXX")
-  cp tests/conftest.py tests/op_cases.py tests/test_ops_*.py "$tests/"
+  cp tests/conftest.py tests/cpu_support.py tests/op_cases.py "$tests/"
+  cp -r tests/ops "$tests/ops"
   site=$(realpath "$("$venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")")
   loaded=$(cd "$tests" && "$venv/bin/python" -c "import torch, ltnet.ops, ltnet._C as c; print(torch.__version__, c.__file__)")
   so=${loaded#* }
@@ -68,7 +69,7 @@ for version in $TORCH_VERSIONS; do
     *) echo "test_abi.sh: torch $version loaded $so, not the wheel's copy under $site" >&2; exit 1 ;;
   esac
   log="$OUT/pytest-$version.log"
-  (cd "$tests" && "$venv/bin/python" -m pytest -q -p no:cacheprovider -rfEs test_ops_*.py) > "$log" 2>&1 || status=1
+  (cd "$tests" && "$venv/bin/python" -m pytest -q -p no:cacheprovider -rfEs ops) > "$log" 2>&1 || status=1
   rm -rf "$tests"
   {
     echo

@@ -40,9 +40,9 @@ REPORT="$OUT/report.txt"
 DETAILS="$OUT/details.txt"
 
 # Whole files, and files of which only the marked tests run.
-FILES=(tests/test_ops_*.py tests/test_precision.py tests/test_optimize.py ltnet/model/optimize.py tests/test_default_weights.py)
-DESELECT=(--deselect tests/test_default_weights.py::test_scale_1_25_lowers_epe_on_the_indoor_pairs)
-MARKED=(tests/test_inference.py tests/test_confidence.py tests/test_train.py tests/test_adapt.py tests/test_adapt_folder.py)
+FILES=(tests/ops tests/test_precision.py tests/model/test_optimize.py ltnet/model/optimize.py tests/model/test_default_weights.py)
+DESELECT=(--deselect tests/model/test_default_weights.py::test_scale_1_25_lowers_epe_on_the_indoor_pairs)
+MARKED=(tests/test_inference.py tests/test_confidence.py tests/train/test_train.py tests/test_adapt.py tests/train/test_adapt_folder.py)
 
 flags=" $(grep -m1 -E '^(flags|Features)' /proc/cpuinfo 2>/dev/null | cut -d: -f2) "
 has() { for f in "$@"; do [[ "$flags" == *" $f "* ]] || return 1; done; }

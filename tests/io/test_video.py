@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from ltnet.cli import main
 from ltnet.io.video import predict_video, video_frames
@@ -109,8 +110,73 @@ def test_the_command_line(tmp_path, videos, monkeypatch, capsys):
     assert main(["predict", "--video", *map(str, videos), "-o", str(out), "--save-npy"]) == 0
     printed = capsys.readouterr().out
     assert f"{FRAMES} frames" in printed and "frames/s" in printed
-    assert len(list((tmp_path / "disp_frames").glob("*.npy"))) == FRAMES
+    frames = sorted((tmp_path / "disp_frames").glob("*.npy"))
+    assert len(frames) == FRAMES
+    scale = np.percentile(np.concatenate([np.load(path) for path in frames]), 99)  # --color-scale p99: the clip's
+    assert f"colours 0-{scale:.3g} px" in printed
+    assert main(["predict", "--video", *map(str, videos), "-o", str(out), "--color-scale", "max-disp", "-q"]) == 0
     assert main(["predict", "--video", *map(str, videos), "-o", str(tmp_path / "d.mp4"), "--ply"]) == 2
     assert "--video writes the disparity video and --save-npy frames only, not --ply" in capsys.readouterr().err
     assert main(["predict", "--side-by-side", *map(str, videos), "-o", str(out)]) == 2
     assert "--side-by-side goes with --video" in capsys.readouterr().err
+
+
+def _colour_error(frame: np.ndarray, disparity: np.ndarray, vmax: float) -> float:
+    from ltnet.visualize import colorize_disparity
+
+    return float(np.abs(frame.astype(np.float32) - colorize_disparity(disparity, vmax=vmax)).mean())
+
+
+def test_the_colour_scale_is_the_first_frames_99th_percentile_for_the_whole_clip(tmp_path):
+    from ltnet.io.video import COLOR_FRAMES
+
+    count = COLOR_FRAMES + 2
+    left = _write_video(tmp_path / "l.mp4", _frames(0, count))
+    right = _write_video(tmp_path / "r.mp4", _frames(1, count))
+    result = predict_video(left, right, tmp_path / "d.mp4", Brightness(), npy_dir=tmp_path / "npy")
+    disparities = [np.load(tmp_path / "npy" / f"{i:06d}.npy") for i in range(count)]
+    assert result.vmax == pytest.approx(np.percentile(np.concatenate(disparities[:COLOR_FRAMES]), 99))
+    assert result.vmax < Brightness.max_disp * 0.999  # not max_disp: red / 8 stays below 32
+    # Every frame, the last ones too, is drawn with that scale (closer than with max_disp; mp4 is lossy).
+    for frame, disparity in zip(_decoded(tmp_path / "d.mp4"), disparities):
+        assert _colour_error(frame, disparity, result.vmax) < _colour_error(frame, disparity, Brightness.max_disp)
+    given = predict_video(left, right, tmp_path / "d2.mp4", Brightness(), vmax=12.0)
+    assert given.vmax == 12.0
+
+
+def test_a_clip_shorter_than_the_colour_frames_is_scaled_from_all_of_them(tmp_path, videos):
+    result = predict_video(*videos, tmp_path / "d.mp4", Brightness(), npy_dir=tmp_path / "npy")
+    disparities = [np.load(path) for path in sorted((tmp_path / "npy").glob("*.npy"))]
+    assert len(disparities) == FRAMES and result.vmax == pytest.approx(np.percentile(np.concatenate(disparities), 99))
+    assert len(_decoded(tmp_path / "d.mp4")) == FRAMES
+
+
+class _Zeros(torch.nn.Module):
+    """A stand-in network: zero disparity (the order check does not look at it)."""
+
+    max_disp = 192
+
+    def forward(self, left, right):
+        return torch.zeros(left.shape[0], 1, *left.shape[-2:])
+
+
+def test_a_swapped_stereo_video_warns_once_for_the_clip(tmp_path, oakd_dir):
+    import warnings
+
+    from ltnet.inference import StereoMatcher
+    from ltnet.pair_order import SwappedPairWarning
+
+    # Three frames of the OAK-D desk: the right camera's images given as the left video.
+    views = [
+        cv2.cvtColor(cv2.imread(str(oakd_dir / f"desk_{side}.png")), cv2.COLOR_BGR2RGB) for side in ("left", "right")
+    ]
+    left, right = (_write_video(tmp_path / f"{side}.mp4", [view] * 3) for side, view in zip("lr", views))
+    matcher = StereoMatcher.from_model(_Zeros(), threads=1)
+    for videos, expected in (((left, right), 0), ((right, left), 1)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = predict_video(*videos, tmp_path / "d.mp4", matcher)
+        assert result.frames == 3
+        assert [w.category for w in caught if issubclass(w.category, SwappedPairWarning)] == [
+            SwappedPairWarning
+        ] * expected

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ltnet.train.losses import (
+from ltnet.losses.supervised import (
     LOSS_WEIGHTS,
     OUTPUT_NAMES,
     LTNetLoss,

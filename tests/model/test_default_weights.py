@@ -13,26 +13,21 @@ import numpy as np
 import pytest
 import torch
 
-import ltnet.model.loading
 from ltnet.inference import (
     NoDefaultWeightsWarning,
     PreliminaryWeightsWarning,
     StereoMatcher,
-    default_weights_available,
 )
 from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
-from ltnet.model.checkpoint import read_checkpoint
 
 # EPE of the seeded random initialisation on the full Motorcycle pair at max_disp 192 (measured).
 RANDOM_INIT_EPE = 37.4
 
 
 @pytest.fixture(scope="module")
-def metadata() -> dict:
-    assert default_weights_available(), "ltnet/weights/ltnet_default.pt is missing from the package"
-    _, meta = read_checkpoint(str(ltnet.model.loading._default_weights()))
-    return meta
+def metadata(shipped_metadata) -> dict:
+    return shipped_metadata("default")
 
 
 def test_ship_with_the_record_of_how_they_were_made(metadata):

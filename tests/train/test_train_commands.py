@@ -176,7 +176,7 @@ def test_adapt_has_an_option_per_adapt_config_field_and_passes_them_all(monkeypa
         seen.update(kwargs)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("ltnet.train.adapt.adapt_to_folder", fake)
+    monkeypatch.setattr("ltnet.train.adapt_folder.adapt_to_folder", fake)
     args = parser.parse_args(["adapt", str(tmp_path), "--out", str(tmp_path / "run"), "--crop", "64", "128"])
     with pytest.raises(KeyboardInterrupt):
         args.handler(args)

@@ -10,13 +10,13 @@ import pytest
 import torch
 
 from ltnet.inference import StereoMatcher
+from ltnet.losses import LTNetLoss
 from ltnet.model import LTNet, load_model
 from ltnet.model.backbone import MobileNetV2Backbone
 from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet, StackedInputConv
 from ltnet.model.layers import BasicConv
 from ltnet.model.loading import load_weights_into
 from ltnet.model.optimize import optimize_for_inference
-from ltnet.train.losses import LTNetLoss
 from ltnet.train.objectives import SupervisedObjective
 
 

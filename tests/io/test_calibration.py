@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from ltnet.data.formats import DataFormatError
 from ltnet.io.calibration import (
     CALIBRATION_FORMATS,
+    MIN_DISPARITY_PX,
     Calibration,
     depth_from_disparity,
     point_cloud_from_depth,
@@ -146,10 +148,11 @@ class TestCalibration:
 
     def test_depth_is_baseline_times_focal_over_disparity_plus_doffs(self):
         calib = Calibration(focal=10.0, baseline_m=0.5, doffs=2.0)
-        depth = calib.depth(np.array([[2.0, 0.0, -2.0, -4.0, np.nan]], dtype=np.float32))
+        depth = calib.depth(np.array([[2.0, 0.0, -1.0, -1.5, -2.0, -4.0, np.nan]], dtype=np.float32))
         assert depth.dtype == np.float32
-        np.testing.assert_array_equal(depth[0, :4], [1.25, 2.5, np.inf, np.inf])
-        assert np.isnan(depth[0, 4])
+        # d + doffs = 4, 2, 1 -> 5 / (d + doffs); 0.5 is below MIN_DISPARITY_PX, 0 and -2 at or
+        # beyond infinity: all NaN, as is the unknown disparity.
+        np.testing.assert_array_equal(depth[0], [1.25, 2.5, 5.0, np.nan, np.nan, np.nan, np.nan])
 
     def test_depth_checks_the_image_size(self):
         calib = Calibration(focal=10.0, baseline_m=0.5, width=3, height=2)
@@ -227,6 +230,7 @@ class TestOtherFormats:
         calib = read_calibration(path)
         assert (calib.focal, calib.baseline_m, calib.cx, calib.cy) == (451.03, 0.075, 299.04, 255.17)
         assert calib.doffs == pytest.approx(2.0) and (calib.width, calib.height) == (640, 480)
+        assert calib.depth_range == (1.0, 5.0)
         # depth = f B / (d + doffs)
         assert calib.depth(np.full((480, 640), 20.0))[0, 0] == pytest.approx(451.03 * 0.075 / 22.0, rel=1e-6)
 
@@ -310,3 +314,65 @@ def test_a_calibration_value_out_of_range_names_the_file(tmp_path):
     path.write_text('{"fx": 451, "cx0": 1, "cy": 1, "baseline_meters": -0.075}')
     with pytest.raises(DataFormatError, match=r"calib.json \(stereodemo\): Calibration: baseline_m must be > 0"):
         read_calibration(path)
+
+
+class TestDepthRange:
+    # focal x baseline = 5 m px: depth 5 / (d + doffs); MIN_DISPARITY_PX = 1 -> at most 5 m.
+    CALIB = Calibration(focal=10.0, baseline_m=0.5)
+    DISP = np.array([[0.5, 1.0, 2.0, 2.5, 5.0, 10.0, np.nan, 0.0]], dtype=np.float32)
+
+    def test_keeps_only_the_depths_inside_the_range(self):
+        depth = self.CALIB.depth(self.DISP, depth_range=(1.0, 2.5))
+        # depths 10, 5, 2.5, 2, 1, 0.5: kept 2.5, 2 and 1 (both ends included)
+        np.testing.assert_array_equal(depth[0], [np.nan, np.nan, 2.5, 2.0, 1.0, np.nan, np.nan, np.nan])
+
+    def test_without_a_range_no_depth_beyond_one_pixel_of_disparity(self):
+        assert MIN_DISPARITY_PX == 1.0
+        assert self.CALIB.depth_limits() == (0.0, 5.0)
+        depth = self.CALIB.depth(self.DISP)
+        np.testing.assert_array_equal(depth[0], [np.nan, 5.0, 2.5, 2.0, 1.0, 0.5, np.nan, np.nan])
+        # the floor holds under a wider range too
+        assert self.CALIB.depth_limits((0.0, math.inf)) == (0.0, 5.0)
+
+    def test_the_calibrations_range_applies_unless_an_argument_replaces_it(self):
+        calib = Calibration(focal=10.0, baseline_m=0.5, depth_range=(2.0, 3.0))
+        assert calib.depth_limits() == (2.0, 3.0)
+        assert np.isfinite(calib.depth(self.DISP)).sum() == 2  # 2.5 and 2
+        assert calib.depth_limits((0.4, 1.5)) == (0.4, 1.5)
+        np.testing.assert_array_equal(np.nonzero(np.isfinite(calib.depth(self.DISP, (0.4, 1.5))))[1], [4, 5])
+
+    def test_the_point_cloud_holds_the_pixels_the_depth_keeps(self):
+        calib = Calibration(focal=10.0, baseline_m=0.5, cx=0.0, cy=0.0, depth_range=(1.0, 2.5))
+        points, _ = calib.point_cloud(self.DISP)
+        np.testing.assert_allclose(points[:, 2], [2.5, 2.0, 1.0])
+        np.testing.assert_allclose(points[:, 0], [2 * 2.5 / 10, 3 * 2.0 / 10, 4 * 1.0 / 10])  # x = u z / f
+
+    @pytest.mark.parametrize(
+        "depth_range, error, message",
+        [
+            ((5.0, 1.0), ValueError, r"0 <= near < far, got \(5, 1\)"),
+            ((-1.0, 2.0), ValueError, "0 <= near < far"),
+            ((1.0, math.nan), ValueError, "0 <= near < far"),
+            ((1.0,), TypeError, r"must be \(near, far\) in metres or None"),
+            ("1 5", TypeError, r"must be \(near, far\) in metres or None"),
+            ((1.0, "5"), TypeError, "two numbers"),
+        ],
+    )
+    def test_a_bad_range_is_refused_naming_it(self, depth_range, error, message):
+        with pytest.raises(error, match=f"Calibration: depth_range .*{message}"):
+            Calibration(focal=10.0, baseline_m=0.5, depth_range=depth_range)
+        with pytest.raises(error, match=f"Calibration.depth_limits: depth_range .*{message}"):
+            self.CALIB.depth(self.DISP, depth_range)
+
+    def test_a_stereodemo_json_with_a_bad_range_names_the_file(self, tmp_path):
+        path = tmp_path / "stereodemo_calibration.json"
+        path.write_text('{"baseline_meters": 0.075, "fx": 451.0, "cx0": 299.0, "cy": 255.0, "depth_range": [5, 1]}')
+        with pytest.raises(DataFormatError, match=r"stereodemo_calibration.json \(stereodemo\): .*depth_range"):
+            read_calibration(path)
+
+    def test_the_oakd_calibration_keeps_its_depth_range(self, oakd_dir):
+        calib = read_calibration(oakd_dir / "stereodemo_calibration.json")
+        assert calib.depth_range == (1.0, 5.0)
+        assert calib.depth_limits() == (1.0, 5.0)  # 5 m is nearer than 1 px (f B = 33.8 m px)
+        far = calib.focal * calib.baseline_m
+        assert replace(calib, depth_range=None).depth_limits() == (0.0, pytest.approx(far))

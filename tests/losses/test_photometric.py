@@ -1,4 +1,4 @@
-"""Self-supervised losses (ltnet.train.photometric): hand-computed cases, masks against the
+"""Self-supervised losses (ltnet.losses.photometric): hand-computed cases, masks against the
 synthetic generator's exact occlusions, gradients and argument errors."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-import ltnet.train.photometric as photometric
+import ltnet.losses.photometric as photometric
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
-from ltnet.train.photometric import (
+from ltnet.losses.photometric import (
     SSIM_C1,
     SelfSupervisedLoss,
     anchor_loss,

@@ -26,6 +26,7 @@ import torch
 from ltnet.data.formats import write_pfm
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
 from ltnet.model import LTNet
+from ltnet.model.loading import load_saved
 from ltnet.train import commands
 from ltnet.train.checkpoints import TRAIN_CHECKPOINT_FORMAT, find_resume_checkpoint
 from ltnet.train.config import SCHEDULES, make_config, make_distill_config
@@ -180,9 +181,8 @@ class TestTrain:
         assert {"optimizer", "scheduler", "rng", "config"} <= state.keys()
         summary = json.loads((trained / "summary.json").read_text())
         assert summary["completed"] and summary["step"] == 4
-        from ltnet.model import LTNet
 
-        model = LTNet.load(trained / "final.pt")
+        model = load_saved(trained / "final.pt")
         assert model.max_disp == MAX_DISP
         assert_same_weights(model.state_dict(), state["state_dict"])
 
@@ -204,9 +204,8 @@ class TestTrain:
         )
         dataset = build_eval_dataset("list", str(data), str(data / "train.txt"))
         before = evaluate_model(build_model(config), dataset).mean["epe"]
-        from ltnet.model import LTNet
 
-        after = evaluate_model(LTNet.load(trained / "final.pt"), dataset).mean["epe"]
+        after = evaluate_model(load_saved(trained / "final.pt"), dataset).mean["epe"]
         assert after < 0.8 * before
 
     @pytest.mark.bf16_training

@@ -157,6 +157,11 @@ class TestWriteOutputsChecksFirst:
                 ValueError,
                 "is for 9 x 6 images, got 8 x 6",
             ),
+            (
+                {"kinds": ("png", "ply"), "calibration": CALIB, "depth_range": (3.0, 1.0)},
+                ValueError,
+                r"depth_range must be \(near, far\) metres with 0 <= near < far, got \(3, 1\)",
+            ),
         ],
     )
     def test_raises_naming_the_problem_and_writes_nothing(self, tmp_path, kwargs, error, match):
@@ -216,3 +221,45 @@ class TestWriters:
         write_point_cloud(tmp_path / "c.ply", disparity(), CALIB)
         header, _ = read_ply(tmp_path / "c.ply")
         assert [line.split()[-1] for line in header if line.startswith("property")] == ["x", "y", "z"]
+
+
+class TestDepthRange:
+    """depth and ply keep the depths inside the range (and above 1 px of disparity) and count the rest."""
+
+    # f B = 10 m px; doffs 1: depth = 10 / (d + 1) for the ramp d = 0 .. 20 px (and 300 at one pixel)
+    CALIB = Calibration(focal=50.0, baseline_m=0.2, doffs=1.0, cx=3.0, cy=2.0)
+
+    def test_depth_and_ply_drop_the_same_pixels_and_count_them(self, tmp_path):
+        disp = disparity()
+        disp[1, 1] = np.nan  # unknown: not counted as left out
+        depth_range = (1.0, 5.0)
+        files = write_outputs(
+            disp, tmp_path / "p", ("png", "depth", "ply"), calibration=self.CALIB, depth_range=depth_range
+        )
+        with np.errstate(divide="ignore"):
+            expected = 10.0 / (disp.astype(np.float64) + 1.0)
+        kept = np.isfinite(expected) & (expected >= 1.0) & (expected <= 5.0)
+        depth = np.load(files["depth"])
+        np.testing.assert_array_equal(np.isfinite(depth), kept)
+        np.testing.assert_allclose(depth[kept], expected[kept], rtol=1e-6)
+        header, body = read_ply(files["ply"])
+        assert f"element vertex {kept.sum()}" in header
+        z = np.frombuffer(body, dtype=np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")]))["z"]
+        assert z.min() >= 1.0 and z.max() <= 5.0
+        assert files.depth_left_out == np.isfinite(disp).sum() - kept.sum() > 0
+        assert files.depth_limits == (1.0, 5.0)
+
+    def test_the_files_compare_as_the_dict_they_are(self, tmp_path):
+        files = write_outputs(disparity(), tmp_path / "p", ("png", "npy"))
+        assert files == {"png": tmp_path / "p.png", "npy": tmp_path / "p.npy"}
+        assert files.depth_left_out is None and files.depth_limits is None  # neither depth nor ply
+
+    def test_the_writers_return_what_they_left_out(self, tmp_path):
+        disp = disparity()  # d + doffs >= 1 everywhere: nothing dropped without a range
+        assert write_depth(tmp_path / "d.npy", disp, self.CALIB) == 0
+        assert write_point_cloud(tmp_path / "c.ply", disp, self.CALIB) == 0
+        # 10 / (d + 1) > 2 m for d < 4: the columns of 0 and 2.86 px, but for pixel (0, 0) (300 px)
+        near = int((10.0 / (disp + 1.0) > 2.0).sum())
+        assert near == 2 * H - 1
+        assert write_depth(tmp_path / "d2.npy", disp, self.CALIB, depth_range=(0.0, 2.0)) == near
+        assert write_point_cloud(tmp_path / "c2.ply", disp, self.CALIB, depth_range=(0.0, 2.0)) == near

@@ -1,4 +1,4 @@
-"""Offline self-supervised adaptation on a folder of pairs (ltnet.train.adapt.adapt_to_folder,
+"""Offline self-supervised adaptation on a folder of pairs (ltnet.train.adapt_folder.adapt_to_folder,
 ``ltnet adapt``), the test-time adaptation of StereoMatcher (adapt_steps) and ``ltnet predict --adapt``,
 on a small random LTNet and tiny PNG pairs."""
 
@@ -15,7 +15,8 @@ import torch
 from ltnet.cli import main
 from ltnet.inference import StereoMatcher
 from ltnet.model import LTNet
-from ltnet.train.adapt import ADAPTED_WEIGHTS, START_WEIGHTS, adapt_to_folder
+from ltnet.model.loading import load_saved
+from ltnet.train.adapt_folder import ADAPTED_WEIGHTS, START_WEIGHTS, adapt_to_folder
 from ltnet.train.objectives import SelfSupervisedObjective
 from ltnet.train.scorers import PhotometricScorer
 
@@ -66,7 +67,7 @@ def folders(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def _state(path: Path) -> dict[str, torch.Tensor]:
-    return LTNet.load(path).state_dict()
+    return load_saved(path).state_dict()
 
 
 def _same_state(a: dict, b: dict) -> bool:
@@ -98,7 +99,7 @@ class TestFolderRun:
 
     def test_diverged_weights_score_worst_not_zero(self, folders, weights):
         # NaN weights keep no pixel; a mean over no pixels must not pass for a perfect score.
-        model = LTNet.load(weights).eval()
+        model = load_saved(weights).eval()
         with torch.no_grad():
             for parameter in model.parameters():
                 parameter.fill_(float("nan"))
@@ -110,12 +111,24 @@ class TestFolderRun:
         summary = adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)  # fp32
         if summary["kept_start"]:
             pytest.skip("no step beat the start on this tiny run (checked by the guard-rail test)")
-        assert _same_state(_state(tmp_path / "run" / ADAPTED_WEIGHTS), _state(tmp_path / "run" / "best.pt"))
-        # best.pt's held-out score, recomputed (other layout: channels-first), is the summary's
+        # adapted.pt is the best step's weights: its held-out score, recomputed (other layout:
+        # channels-first), is the summary's
         objective = SelfSupervisedObjective(MAX_DISP, precision="fp32")
         held = _held_out_dataset(folders, summary["held_out_names"])
-        rescored = PhotometricScorer(objective)(LTNet.load(tmp_path / "run" / "best.pt").eval(), held, "cpu")
+        rescored = PhotometricScorer(objective)(load_saved(tmp_path / "run" / ADAPTED_WEIGHTS).eval(), held, "cpu")
         assert rescored["photometric"] == pytest.approx(summary["held_out_after"], rel=1e-3)
+
+    def test_a_finished_run_keeps_three_weights_files(self, tmp_path, folders, weights):
+        """start.pt (the guard's reference), adapted.pt (the choice) and last.pt (to resume or
+        extend); the trainer's best.pt became adapted.pt and final.pt duplicated last.pt."""
+        adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **FAST)
+        assert sorted(p.name for p in (tmp_path / "run").glob("*.pt")) == ["adapted.pt", "last.pt", "start.pt"]
+        summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+        assert summary["best_weights"] == str(tmp_path / "run" / ADAPTED_WEIGHTS) and summary["final_weights"] is None
+        # extended by two more steps: still three files, and adapted.pt loads
+        adapt_to_folder(*folders, tmp_path / "run", weights=weights, lr=2e-4, **{**FAST, "steps": 6})
+        assert sorted(p.name for p in (tmp_path / "run").glob("*.pt")) == ["adapted.pt", "last.pt", "start.pt"]
+        load_saved(tmp_path / "run" / ADAPTED_WEIGHTS)
 
     def test_a_second_call_resumes_the_run(self, tmp_path, folders, weights):
         options = {**FAST, "steps": 2}
@@ -164,7 +177,7 @@ class TestFolderRunInput:
             ("held_out", 1.0, "--held-out"),
             ("steps", 0, "--steps"),
             ("lr", -1.0, "--lr"),
-            ("max_disp", 40, "--max-disp"),
+            ("max_disp", 0, "--max-disp"),
             ("crop", (64, 100), "--crop"),
             ("precision", "fp16", "--precision"),
         ],
@@ -173,6 +186,14 @@ class TestFolderRunInput:
         with pytest.raises(ValueError, match=named):
             adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, option: value})
         assert not (tmp_path / "run").exists()  # refused before anything was written
+
+    def test_any_range_runs_at_the_next_multiple_as_predict_does(self, tmp_path, folders, weights):
+        """One rule for predict and adapt: --max-disp takes any N >= 1; the network adapts at
+        the next multiple of 32 (the record keeps the N asked for)."""
+        adapt_to_folder(*folders, tmp_path / "run", weights=weights, **{**FAST, "max_disp": MAX_DISP - 7})
+        assert json.loads((tmp_path / "run" / "config.json").read_text())["config"]["max_disp"] == MAX_DISP
+        options = json.loads((tmp_path / "run" / "adapt_options.json").read_text())
+        assert options["max_disp"] == MAX_DISP - 7
 
     def test_images_too_small_for_the_range(self, tmp_path, folders, weights):
         with pytest.raises(ValueError, match="too small"):
@@ -211,7 +232,7 @@ class TestMatcherAdaptation:
         assert _same_state(before, matcher.model.state_dict())
         assert len(matcher.last_adaptation.loss) == 2 and len(matcher.last_adaptation.check) == 3
         # the same steps through the library function give the same disparity
-        from ltnet.train.adapt import adapt_to_pair
+        from ltnet.adapt import adapt_to_pair
 
         def tensor(rgb):
             return torch.from_numpy(rgb.astype(np.float32) / 255).permute(2, 0, 1)[None]
@@ -227,8 +248,8 @@ class TestMatcherAdaptation:
         # the photometric error of a well-matched pair is small, 0.02, and bf16 rounds the
         # disparity it is measured at).
         import ltnet.model.loading
+        from ltnet.adapt import adapt_to_pair
         from ltnet.model import load_model
-        from ltnet.train.adapt import adapt_to_pair
 
         if not ltnet.model.loading.default_weights_available():
             pytest.skip("no shipped default weights")

@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from ltnet.data.formats import DataFormatError
-from ltnet.io.pairs import ImagePair, check_pairs, find_pairs, pair_folders, read_pair, read_pair_list
+from ltnet.io.pairs import (
+    ImagePair,
+    UnpairedImageWarning,
+    check_pairs,
+    find_pairs,
+    pair_folders,
+    read_pair,
+    read_pair_list,
+)
 
 H, W = 12, 20
 
@@ -73,7 +81,32 @@ class TestPairFolders:
         (right / "notes.txt").write_text("x")
         _write(left / "sub" / "a.png")
         _write(right / "sub" / "a.png")
-        assert [pair.name for pair in pair_folders(left, right)] == ["a"]
+        with pytest.warns(UnpairedImageWarning, match=r"1 image in .* without a partner, skipped: .*lonely.png"):
+            assert [pair.name for pair in pair_folders(left, right)] == ["a"]
+
+    def test_warns_naming_each_unpaired_image_of_either_folder(self, folders):
+        left, right = folders
+        for name in ("a.png", "b.png"):
+            _write(left / name)
+        for name in ("a.png", "c.png"):
+            _write(right / name)
+        with pytest.warns(UnpairedImageWarning) as caught:
+            pairs = pair_folders(left, right)
+        assert [pair.name for pair in pairs] == ["a"]
+        (warning,) = caught
+        assert str(warning.message) == (
+            f"pair_folders: 2 images in {left} and {right} without a partner, skipped: "
+            f"{left / 'b.png'} (no {right / 'b.png'}), {right / 'c.png'} (no {left / 'c.png'})"
+        )
+
+    def test_names_the_first_five_unpaired_images_and_counts_the_rest(self, folders):
+        left, right = folders
+        _write(left / "a.png")
+        _write(right / "a.png")
+        for index in range(7):
+            _write(left / f"x{index}.png")
+        with pytest.warns(UnpairedImageWarning, match=r"7 images .*x4.png \(no .*x4.png\) and 2 more$"):
+            pair_folders(left, right)
 
     def test_accepts_str_paths(self, folders):
         left, right = folders
@@ -151,9 +184,29 @@ class TestFindPairs:
     def test_one_folder_of_named_files(self, tmp_path, left_name, right_name):
         _write(tmp_path / left_name, 1)
         _write(tmp_path / right_name, 2)
-        _write(tmp_path / "notes.png", 3)  # no partner: not a pair
-        (pair,) = find_pairs(tmp_path)
+        _write(tmp_path / "notes.png", 3)  # no partner: not a pair, and named
+        with pytest.warns(
+            UnpairedImageWarning, match=r"find_pairs: 1 image in .* without a partner, skipped: notes.png$"
+        ):
+            (pair,) = find_pairs(tmp_path)
         assert pair == ImagePair("desk", tmp_path / left_name, tmp_path / right_name)
+
+    def test_a_middlebury_scene_with_one_view_is_named(self, tmp_path):
+        _write(tmp_path / "Motorcycle" / "im0.png")
+        _write(tmp_path / "Motorcycle" / "im1.png")
+        _write(tmp_path / "Piano" / "im0.png")
+        with pytest.warns(UnpairedImageWarning, match=r"skipped: Piano/im0.png \(no im1\)$"):
+            assert [pair.name for pair in find_pairs(tmp_path)] == ["Motorcycle"]
+
+    def test_the_oakd_folder_pairs_every_image_without_a_word(self, oakd_dir):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UnpairedImageWarning)
+            pairs = find_pairs(oakd_dir)
+        assert len(pairs) == 12 and {pair.left.name for pair in pairs} == {
+            path.name for path in oakd_dir.glob("*_left.png")
+        }
 
     def test_kitti_image_2_and_image_3(self, tmp_path):
         for view in ("image_2", "image_3"):

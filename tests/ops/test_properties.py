@@ -13,7 +13,7 @@ torch.ops.ltnet.* (a RuntimeError where the wrapper's is a TypeError: op_cases.n
 Profiles (HYPOTHESIS_PROFILE=<name>, default "ci"):
     ci    derandomized (a fixed seed per test), 30 examples per test, no deadline: what CI runs;
     dev   100 random examples per test;
-    long  2,000 random examples per test, for a local soak: HYPOTHESIS_PROFILE=long pytest tests/test_ops_properties.py
+    long  2,000 random examples per test, for a local soak: HYPOTHESIS_PROFILE=long pytest tests/ops/test_properties.py
 """
 
 from __future__ import annotations

@@ -17,8 +17,9 @@ import torch
 from op_cases import native_ops_available
 
 from ltnet.model import LTNet, MobileNetV2Backbone, imagenet_state_dict_to_backbone, load_imagenet_weights
+from ltnet.model.loading import load_published, load_saved
 
-SHARED = Path(os.environ.get("LTNET_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+SHARED = Path(os.environ.get("LTNET_SHARED", Path(__file__).resolve().parents[3] / "shared"))
 GOLDEN = SHARED / "reference" / "golden"
 KEY_LIST = SHARED / "reference" / "official_state_dict.txt"
 IMAGENET = SHARED / "weights" / "mobilenet_v2-b0353104.pth"
@@ -106,10 +107,10 @@ def _random_published_state_dict() -> dict[str, torch.Tensor]:
 
 
 @pytest.fixture(scope="module")
-def golden():
-    io = torch.load(GOLDEN / "io_128x256.pt", weights_only=True)
-    model = LTNet.from_official(
-        GOLDEN / "published_seed7_maxdisp64.pt",
+def golden(golden_dir):
+    io = torch.load(golden_dir / "io_128x256.pt", weights_only=True)
+    model = load_published(
+        golden_dir / "published_seed7_maxdisp64.pt",
         max_disp=io["max_disp"],
         warp_rounding="floor",
         reference_ops=USE_REFERENCE,
@@ -187,7 +188,7 @@ def test_from_official_loads_published_format(wrap, tmp_path):
     path = tmp_path / "published.ckpt"
     torch.save(obj, path)
     for source in (obj, path):
-        model = LTNet.from_official(source, max_disp=SMALL_MAX_DISP, reference_ops=True)
+        model = load_published(source, max_disp=SMALL_MAX_DISP, reference_ops=True)
         assert model.warp_rounding == "floor"
         loaded = model.state_dict()
         assert set(loaded) == set(sd)
@@ -200,7 +201,7 @@ def test_from_official_names_missing_and_unexpected_keys():
     del sd["desc.bias"]
     sd["extra.weight"] = torch.zeros(1)
     with pytest.raises(KeyError, match=r"missing.*desc\.bias.*unexpected.*extra\.weight"):
-        LTNet.from_official(sd, max_disp=SMALL_MAX_DISP, reference_ops=True)
+        load_published(sd, max_disp=SMALL_MAX_DISP, reference_ops=True)
 
 
 def test_save_then_load_restores_weights_and_settings(tmp_path):
@@ -211,7 +212,7 @@ def test_save_then_load_restores_weights_and_settings(tmp_path):
     assert raw["metadata"]["max_disp"] == SMALL_MAX_DISP
     assert raw["metadata"]["warp_rounding"] == "floor"
     assert "ltnet_version" in raw["metadata"]
-    restored = LTNet.load(path, reference_ops=USE_REFERENCE).eval()
+    restored = load_saved(path, reference_ops=USE_REFERENCE).eval()
     assert restored.max_disp == SMALL_MAX_DISP and restored.warp_rounding == "floor"
     left, right = _pair()
     with torch.no_grad():
@@ -221,8 +222,8 @@ def test_save_then_load_restores_weights_and_settings(tmp_path):
 def test_load_rejects_published_file_without_metadata(tmp_path):
     path = tmp_path / "bare.pt"
     torch.save(LTNet(max_disp=SMALL_MAX_DISP, reference_ops=True).state_dict(), path)
-    with pytest.raises(ValueError, match="from_official"):
-        LTNet.load(path, reference_ops=True)
+    with pytest.raises(ValueError, match="load_published"):
+        load_saved(path, reference_ops=True)
 
 
 # -- behaviour ------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 The network claims run on the golden published checkpoint (random weights with randomised BN
 running statistics, so every fold matters) and the golden 128 x 256 pair, with the "nearest"
 warp: "floor" is discontinuous at integer positions, where 1-ulp changes move the output by
-pixels (see tests/test_model.py). The layer claims run on small modules.
+pixels (see tests/model/test_model.py). The layer claims run on small modules.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from torch.nn.modules.conv import _ConvNd
 from ltnet.model import LTNet
 from ltnet.model.backbone import DepthwiseSeparable, InvertedResidual
 from ltnet.model.layers import BasicConv
+from ltnet.model.loading import load_published
 from ltnet.model.optimize import (
     CHANNELS_LAST_MIN_CHANNELS,
     FusedConv,
@@ -60,14 +61,11 @@ def _batchnorm_calls(model: nn.Module) -> tuple[list[str], list]:
 
 
 @pytest.fixture(scope="module")
-def golden(shared_dir):
+def golden(golden_dir):
     """The golden model, its input, snapshots of its state, its output, and the fp32 optimised
     copy with its output and the BatchNorms it applied."""
-    golden_dir = shared_dir / "reference" / "golden"
-    if not (golden_dir / "io_128x256.pt").is_file():
-        pytest.skip(f"golden data not found in {golden_dir}")
     io = torch.load(golden_dir / "io_128x256.pt", weights_only=True)
-    model = LTNet.from_official(
+    model = load_published(
         golden_dir / "published_seed7_maxdisp64.pt",
         max_disp=io["max_disp"],
         warp_rounding="nearest",
@@ -348,7 +346,7 @@ def test_fused_bf16_layer_stays_within_bf16_rounding_of_fp32(make, shape):
     # bf16 keeps 8 significant bits (0.4 % relative rounding per value): the fused layer and the
     # unfused one both stay within 1 % of the fp32 output on average. (The fused add takes the
     # residual in bf16 where autocast adds a float32 one in float32: in the network the residual
-    # is already bf16; the real-pair bound is tests/test_default_weights.py's.)
+    # is already bf16; the real-pair bound is tests/model/test_default_weights.py's.)
     torch.manual_seed(0)
     layer = _randomise_batchnorms(make())
     x = torch.randn(shape)

@@ -14,11 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-import ltnet.model.loading
-from ltnet.inference import NoDefaultWeightsWarning, PreliminaryWeightsWarning, StereoMatcher, default_weights_available
+from ltnet.inference import NoDefaultWeightsWarning, PreliminaryWeightsWarning, StereoMatcher
 from ltnet.io.demo import load_demo_pair
 from ltnet.metrics import disparity_metrics
-from ltnet.model.checkpoint import read_checkpoint
 from ltnet.model.fast import FastLTNet
 
 # EPE of the seeded random FastLTNet on the full Motorcycle pair at max_disp 192 (measured).
@@ -26,10 +24,8 @@ RANDOM_INIT_EPE = 15.5
 
 
 @pytest.fixture(scope="module")
-def metadata() -> dict:
-    assert default_weights_available("fast"), "ltnet/weights/ltnet_fast.pt is missing from the package"
-    _, meta = read_checkpoint(str(ltnet.model.loading._default_weights("fast")))
-    return meta
+def metadata(shipped_metadata) -> dict:
+    return shipped_metadata("fast")
 
 
 def _matcher() -> StereoMatcher:

@@ -23,7 +23,7 @@ import ltnet
 import ltnet._extension
 import ltnet.ops
 
-TESTS_DIR = Path(__file__).resolve().parent
+TESTS_DIR = Path(__file__).resolve().parents[1]  # where op_cases.py is
 SUBPROCESS_TIMEOUT_S = 180
 FORWARD_OPCHECK_UTILS = ("test_schema", "test_autograd_registration", "test_faketensor")
 BACKWARD_OPCHECK_UTILS = ("test_schema", "test_faketensor")
