@@ -186,7 +186,8 @@ class PredictionReport(Sequence[Prediction]):
     def to_dict(self) -> dict[str, Any]:
         """The JSON record: ``status``, ``summary``, ``rank``, ``world_size``, ``options``,
         ``model``, and the lists ``written`` (``{"pair", "size", "seconds", "total_seconds",
-        "files"}``, file names relative to ``out_dir``), ``skipped`` (``{"pair"}``) and ``failed``
+        "files"}``, file names relative to ``out_dir``, and ``"depth_left_out"`` where depth or a
+        point cloud was written), ``skipped`` (``{"pair"}``) and ``failed``
         (``{"pair", "error", "seconds"}``)."""
         from ._version import __version__
 
@@ -209,6 +210,7 @@ class PredictionReport(Sequence[Prediction]):
                     "seconds": round(p.seconds, 4),
                     "total_seconds": round(p.total_seconds, 4),
                     "files": {kind: _relative(path, self.out_dir) for kind, path in p.files.items()},
+                    **({} if p.depth_left_out is None else {"depth_left_out": p.depth_left_out}),
                 }
                 for p in self.written
             ],

@@ -3,6 +3,7 @@ calibration (depth range, point clouds), swapped pairs, a search range past the 
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 import warnings
@@ -86,6 +87,7 @@ class TestDepthRange:
         assert _predict_folder(oakd_two, out) == 0
         printed = capsys.readouterr().out
         calib = read_calibration(oakd_two / "stereodemo_calibration.json")
+        report = json.loads((out / "ltnet-predict.json").read_text())
         total = 0
         for name in ("desk", "cycles"):
             disparity = np.load(out / f"{name}.npy")
@@ -98,6 +100,8 @@ class TestDepthRange:
             left_out = int((np.isfinite(disparity) & ~kept).sum())
             total += left_out
             assert f" {left_out:>8,}  " in next(line for line in printed.splitlines() if line.startswith(name))
+            (record,) = [w for w in report["written"] if w["pair"] == name]
+            assert record["depth_left_out"] == left_out  # and the run's report says the same
         assert (
             f"ltnet predict: depth and point cloud keep 1-5 m (the calibration's depth_range): {total:,} of "
             f"{2 * 640 * 480:,} pixels left out over 2 pairs" in printed
