@@ -78,10 +78,10 @@ IO_NAMES = {
         "CalibrationFormat",
         "CALIBRATION_FORMATS",
         "read_calibration",
-        "read_middlebury_calib",
         "depth_from_disparity",
         "point_cloud_from_depth",
     ),
+    "ltnet.data.formats": ("read_middlebury_calib",),
     "ltnet.io.outputs": (
         "OutputKind",
         "OUTPUT_KINDS",

@@ -179,14 +179,21 @@ def add_precision(group: Any, default: Any = None, *, training: bool = False) ->
     group.add_argument("--precision", choices=PRECISION_CHOICES, help=text, **kwargs)
 
 
-def add_threads(group: Any, *, omitted: str = "torch's default") -> None:
-    """``--threads N``: torch threads (of each process); ``omitted`` says what leaving it out
-    gives."""
-    group.add_argument("--threads", type=int, metavar="N", help=f"torch threads of each process (omitted: {omitted})")
+def add_threads(group: Any) -> None:
+    """``--threads N``: torch threads of each process (one rule for every command:
+    :func:`ltnet.train.distributed.threads_per_process` when omitted)."""
+    text = "torch threads of each process (omitted: torch's default; under torchrun the cores divided by "
+    text += "the processes per machine)"
+    group.add_argument("--threads", type=int, metavar="N", help=text)
 
 
 def set_threads(threads: int | None) -> None:
-    """``torch.set_num_threads(threads)`` unless None; ValueError below 1."""
+    """``torch.set_num_threads(threads)``; None: what :func:`add_threads` says (torch's default,
+    or under torchrun the cores divided by the processes per machine). ValueError below 1."""
+    if threads is None:
+        from ltnet.train.distributed import threads_per_process
+
+        threads = threads_per_process()
     if threads is not None:
         import torch
 

@@ -9,7 +9,6 @@ The handler checks the options (a user error raises ValueError naming the option
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -116,7 +115,7 @@ def add_predict_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     add_model(model)
     add_max_disp(model, DEFAULT_MAX_DISP, any_value=True)
     add_precision(model, "auto")
-    add_threads(model, omitted="torch's default; under torchrun the cores divided by the processes per machine")
+    add_threads(model)
     model.add_argument(
         "--scale",
         type=float,
@@ -673,14 +672,10 @@ def _distributed_context(args: argparse.Namespace) -> Any:
         context.close()
         raise ValueError(problem)
     if args.threads is None:
-        args.threads = _threads_per_process()
+        from ..train.distributed import threads_per_process
+
+        args.threads = threads_per_process()
     return context
-
-
-def _threads_per_process() -> int:
-    """The cores this process may run on, divided by torchrun's processes on this machine."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, cores // int(os.environ.get("LOCAL_WORLD_SIZE", "1")))  # torchrun sets it
 
 
 def _merge_rank_reports(context: Any, report: Any) -> dict | None:

@@ -674,9 +674,9 @@ class Middlebury2014(StereoDataset):
         super().__init__(pairs, read_middlebury_disparity, transform, {"nocc": _nocc_reader})
 
     def calib(self, index: int) -> dict[str, Any]:
-        """The scene's ``calib.txt`` (see :func:`~ltnet.io.calibration.read_middlebury_calib`)."""
+        """The scene's ``calib.txt`` (see :func:`~ltnet.data.formats.read_middlebury_calib`)."""
         # Imported here: ltnet.io (prediction I/O) sits above ltnet.data and imports it.
-        from ltnet.io.calibration import read_middlebury_calib
+        from .formats import read_middlebury_calib
 
         return read_middlebury_calib(self.pairs[index].left.parent / "calib.txt")
 

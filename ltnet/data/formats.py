@@ -47,6 +47,8 @@ __all__ = [
     "read_eth3d_disparity",
     "read_mask_png",
     "read_disparity",
+    "read_middlebury_calib",
+    "read_text_file",
 ]
 
 
@@ -423,3 +425,78 @@ def read_disparity(path: PathLike, png_scale: float | None = None) -> tuple[np.n
         )
     valid = np.isfinite(disp)
     return np.where(valid, disp, np.float32(0)), valid
+
+
+# Middlebury's calib.txt gives the baseline in millimetres.
+MM_PER_M = 1000.0
+
+
+def read_middlebury_calib(path: PathLike) -> dict[str, Any]:
+    """Parse a Middlebury 2014 (or ETH3D two-view) ``calib.txt``.
+
+    Depth in millimetres is ``baseline * focal / (disparity + doffs)``; :func:`read_calibration`
+    turns the file into a :class:`Calibration` (metres).
+
+    Args:
+        path: the ``calib.txt`` file: ``key=value`` lines, the cameras as
+            ``cam0=[f 0 cx; 0 f cy; 0 0 1]``.
+
+    Returns:
+        dict with ``cam0``, ``cam1`` ((3, 3) float64 arrays), ``focal`` (cam0's f, pixels),
+        ``cx``, ``cy``, ``baseline`` (mm, as in the file), ``baseline_m`` (metres), ``doffs``
+        (x-difference of the principal points, pixels), ``width``, ``height``, ``ndisp``,
+        ``isint`` (ints), ``vmin``, ``vmax``, ``dyavg``, ``dymax`` (floats) where present, and any
+        other key as a float (or its text if it is not a number).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        DataFormatError: a line is not ``key=value``, a matrix is not 3x3, or cam0 or baseline is
+            missing.
+    """
+    path = existing_file("read_middlebury_calib", path)
+    calib: dict[str, Any] = {}
+    int_keys = {"width", "height", "ndisp", "isint"}
+    for number, line in enumerate(read_text_file("read_middlebury_calib", path).splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        key, sep, value = line.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key:
+            raise DataFormatError(f"read_middlebury_calib: {path}:{number}: expected 'key=value', got {line!r}")
+        if value.startswith("["):
+            try:
+                rows = [[float(v) for v in row.split()] for row in value.strip("[]").split(";")]
+                matrix = np.array(rows, dtype=np.float64)
+            except ValueError:
+                matrix = np.empty(0)
+            if matrix.shape != (3, 3):
+                raise DataFormatError(
+                    f"read_middlebury_calib: {path}:{number}: {key} must be a 3x3 matrix, got {value!r}"
+                )
+            calib[key] = matrix
+            continue
+        try:
+            calib[key] = int(float(value)) if key in int_keys else float(value)
+        except ValueError:
+            calib[key] = value
+    for required in ("cam0", "baseline"):
+        if required not in calib:
+            raise DataFormatError(f"read_middlebury_calib: {path} has no '{required}=' line")
+    calib["focal"] = float(calib["cam0"][0, 0])
+    calib["cx"] = float(calib["cam0"][0, 2])
+    calib["cy"] = float(calib["cam0"][1, 2])
+    calib["baseline_m"] = float(calib["baseline"]) / MM_PER_M
+    calib.setdefault("doffs", float(calib["cam1"][0, 2] - calib["cam0"][0, 2]) if "cam1" in calib else 0.0)
+    return calib
+
+
+def read_text_file(fn: str, path: Path) -> str:
+    """The file as UTF-8 text, or a DataFormatError naming ``fn`` and the file (a binary file,
+    another encoding)."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise DataFormatError(
+            f"{fn}: {path} is not a text file (byte {error.start} is not UTF-8: {error.reason})"
+        ) from None

@@ -29,9 +29,9 @@ _EXPORTS = {
     "CalibrationFormat": ".calibration",
     "CALIBRATION_FORMATS": ".calibration",
     "read_calibration": ".calibration",
-    "read_middlebury_calib": ".calibration",
     "depth_from_disparity": ".calibration",
     "point_cloud_from_depth": ".calibration",
+    "read_middlebury_calib": "ltnet.data.formats",  # the file format lives with the others
     "OutputKind": ".outputs",
     "OUTPUT_KINDS": ".outputs",
     "WrittenOutputs": ".outputs",

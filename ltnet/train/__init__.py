@@ -16,9 +16,9 @@ Submodules:
 - :mod:`~ltnet.train.evaluate`: evaluation; :mod:`~ltnet.train.cross_validate`: k-fold cross-validation;
 - :mod:`~ltnet.train.validation`: the validation pairs and the score that choose the shipped weights;
 - :mod:`~ltnet.train.distill`: teacher labels and the two-stage distillation;
-- :mod:`~ltnet.train.commands`: the old home of the ``ltnet train / evaluate / distill /
-  teacher-labels / cross-validate / adapt`` commands, now :mod:`ltnet.cli` (one module per command);
-  the names are re-exported here.
+- :mod:`~ltnet.train.adapt_folder`: self-supervised adaptation to a folder of pairs (``ltnet adapt``).
+
+The commands that run these are :mod:`ltnet.cli` (one module per command).
 
 The names below are imported on first use, so the command line can build its parsers (they read
 :mod:`~ltnet.train.config`) without importing torch.

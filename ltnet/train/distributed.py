@@ -17,7 +17,18 @@ import torch.nn as nn
 
 from ltnet.model.constants import SIZE_MULTIPLE
 
-__all__ = ["DistributedContext", "device_type", "resolve_device", "unused_parameters"]
+__all__ = ["DistributedContext", "device_type", "resolve_device", "threads_per_process", "unused_parameters"]
+
+
+def threads_per_process() -> int | None:
+    """The torch threads a process takes when ``--threads`` is omitted: under torchrun
+    (``LOCAL_WORLD_SIZE`` set) the cores this process may run on divided by the processes on
+    this machine (torchrun itself would set one thread each); otherwise None, torch's default."""
+    local = os.environ.get("LOCAL_WORLD_SIZE")
+    if local is None:
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, cores // max(1, int(local)))
 
 
 @dataclass

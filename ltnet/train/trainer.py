@@ -37,7 +37,7 @@ from . import checkpoints as ckpt
 from .averaging import WeightAverage
 from .config import ADAM_BETAS, TrainConfig
 from .data import EpochSampler, ItemSeededDataset, build_train_dataset, build_val_dataset
-from .distributed import DistributedContext, device_type, resolve_device, unused_parameters
+from .distributed import DistributedContext, device_type, resolve_device, threads_per_process, unused_parameters
 from .objectives import Objective, SupervisedObjective
 from .run_log import RunLog, StepWindow, log_columns, write_json
 from .schedules import make_lr_lambda
@@ -163,8 +163,9 @@ class Trainer:
             self.objective, "objective", _OBJECTIVE_ATTRIBUTES, "objective(model, batch) -> (loss, components)"
         )
         _check_interface(self.scorer, "scorer", _SCORER_ATTRIBUTES, "scorer(model, dataset, device) -> dict")
-        if config.threads is not None:
-            torch.set_num_threads(config.threads)
+        threads = config.threads if config.threads is not None else threads_per_process()
+        if threads is not None:
+            torch.set_num_threads(threads)
         self.dist = DistributedContext.from_env(device_type(config.device))
         self.device = resolve_device(config.device, self.dist.local_rank)
         if self.device.type == "cuda":

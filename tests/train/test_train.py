@@ -23,11 +23,15 @@ import numpy as np
 import pytest
 import torch
 
+from ltnet.cli.cross_validate import add_cross_validate_parser
+from ltnet.cli.distill import add_distill_parser
+from ltnet.cli.evaluate import add_evaluate_parser
+from ltnet.cli.teacher_labels import add_teacher_labels_parser
+from ltnet.cli.train import add_train_parser
 from ltnet.data.formats import write_pfm
 from ltnet.data.synthetic import SyntheticConfig, SyntheticStereo
 from ltnet.model import LTNet
 from ltnet.model.loading import load_saved
-from ltnet.train import commands
 from ltnet.train.checkpoints import TRAIN_CHECKPOINT_FORMAT, find_resume_checkpoint
 from ltnet.train.config import SCHEDULES, make_config, make_distill_config
 from ltnet.train.distill import TeacherLabelDataset, label_path
@@ -53,11 +57,11 @@ def run_cli(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="ltnet")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for add in (
-        commands.add_train_parser,
-        commands.add_evaluate_parser,
-        commands.add_distill_parser,
-        commands.add_teacher_labels_parser,
-        commands.add_cross_validate_parser,
+        add_train_parser,
+        add_evaluate_parser,
+        add_distill_parser,
+        add_teacher_labels_parser,
+        add_cross_validate_parser,
     ):
         add(subparsers)
     args = parser.parse_args([str(a) for a in argv])
@@ -383,13 +387,14 @@ def test_ddp_two_processes_on_cpu_end_with_identical_weights(data, tmp_path):
         textwrap.dedent("""
         import argparse, os, sys
         import torch
-        from ltnet.train import commands
+        from ltnet.cli.train import add_train_parser
+        from ltnet.cli.training import config_from_args
         from ltnet.train.trainer import Trainer
 
         parser = argparse.ArgumentParser()
-        commands.add_train_parser(parser.add_subparsers(dest="command"))
+        add_train_parser(parser.add_subparsers(dest="command"))
         args = parser.parse_args(["train", *sys.argv[1:]])
-        trainer = Trainer(commands.config_from_args(args))
+        trainer = Trainer(config_from_args(args))
         summary = trainer.fit()
         assert summary["world_size"] == 2, summary
         torch.save(trainer.model.state_dict(), os.path.join(trainer.config.out, f"rank{trainer.dist.rank}.pt"))

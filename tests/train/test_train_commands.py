@@ -13,17 +13,22 @@ import textwrap
 
 import pytest
 
+from ltnet.cli.cross_validate import add_cross_validate_parser
+from ltnet.cli.distill import add_distill_parser
+from ltnet.cli.evaluate import add_evaluate_parser
+from ltnet.cli.teacher_labels import add_teacher_labels_parser
+from ltnet.cli.train import add_train_parser
+from ltnet.cli.training import config_from_args
 from ltnet.model.constants import WARP_ROUNDINGS
 from ltnet.precision import PRECISION_CHOICES
-from ltnet.train import commands
 from ltnet.train.config import DEVICES, SCHEDULES, DistillConfig, TrainConfig
 
 ADDERS = {
-    "train": commands.add_train_parser,
-    "evaluate": commands.add_evaluate_parser,
-    "distill": commands.add_distill_parser,
-    "teacher-labels": commands.add_teacher_labels_parser,
-    "cross-validate": commands.add_cross_validate_parser,
+    "train": add_train_parser,
+    "evaluate": add_evaluate_parser,
+    "distill": add_distill_parser,
+    "teacher-labels": add_teacher_labels_parser,
+    "cross-validate": add_cross_validate_parser,
 }
 
 
@@ -64,7 +69,7 @@ def shown(value) -> str:
 def test_importing_the_commands_and_the_package_imports_no_torch():
     code = textwrap.dedent("""
         import sys
-        import ltnet.train, ltnet.train.commands
+        import ltnet.train, ltnet.cli.train, ltnet.cli.training
         ltnet.train.TrainConfig
         print("torch" in sys.modules)
     """)
@@ -115,10 +120,10 @@ def test_an_option_left_out_keeps_the_config_file_value_and_one_given_wins(tmp_p
     toml = tmp_path / "run.toml"
     toml.write_text('dataset = "synthetic"\nsteps = 10\nbatch_size = 4\nlr = 2e-3\ncrop = [64, 128]\nmax_disp = 32\n')
     parser, _ = build()
-    config = commands.config_from_args(parser.parse_args(["train", "--config", str(toml), "--steps", "3"]))
+    config = config_from_args(parser.parse_args(["train", "--config", str(toml), "--steps", "3"]))
     assert (config.steps, config.batch_size, config.lr) == (3, 4, 2e-3)
     # Given on the command line, even the dataclass default wins over the file.
-    config = commands.config_from_args(parser.parse_args(["train", "--config", str(toml), "--batch-size", "8"]))
+    config = config_from_args(parser.parse_args(["train", "--config", str(toml), "--batch-size", "8"]))
     assert config.batch_size == 8 == TrainConfig.batch_size
 
 
