@@ -1,14 +1,13 @@
-"""Looking at disparities: colour-mapped PNGs and coloured PLY point clouds.
+"""Looking at disparities: colour-mapped images and PNGs.
 
-Shape letters: H x W image size, N points. Disparity is in pixels of the left view. Depth and
-the 3-D points come from a calibration (:mod:`ltnet.io.calibration`); every prediction output
-kind is written by :mod:`ltnet.io.outputs`.
+Shape letters: H x W image size. Disparity is in pixels of the left view. Point clouds are a
+file format (:func:`ltnet.data.formats.write_ply`); every prediction output kind is written by
+:mod:`ltnet.io.outputs`.
 """
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +19,6 @@ __all__ = [
     "check_disparity",
     "colorize_disparity",
     "write_disparity_png",
-    "write_ply",
 ]
 
 
@@ -96,54 +94,3 @@ def write_disparity_png(
     rgb = colorize_disparity(disp, vmax=vmax, colormap=colormap)
     if not cv2.imwrite(os.fspath(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
         raise OSError(f"write_disparity_png: cannot write {path}")
-
-
-def write_ply(
-    path: PathLike,
-    points: np.ndarray,
-    colors: np.ndarray | None = None,
-    binary: bool = True,
-) -> None:
-    """Write a point cloud as a PLY file (MeshLab, CloudCompare, Open3D read it).
-
-    Args:
-        path: the ``.ply`` file to write.
-        points: (N, 3) coordinates, written as float32 x, y, z.
-        colors: optional (N, 3) uint8 RGB, written as uchar red, green, blue.
-        binary: binary little-endian (compact, fast) or ASCII (readable). Default: True.
-    """
-    points = np.asarray(points, dtype=np.float32)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"write_ply: points must be (N, 3), got shape {points.shape}")
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if colors is not None:
-        colors = np.asarray(colors)
-        if colors.shape != points.shape or colors.dtype != np.uint8:
-            raise ValueError(
-                f"write_ply: colors must be (N, 3) uint8 like points {points.shape}, got {colors.shape} {colors.dtype}"
-            )
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    vertices = np.empty(len(points), dtype=fields)
-    vertices["x"], vertices["y"], vertices["z"] = points.T
-    if colors is not None:
-        vertices["red"], vertices["green"], vertices["blue"] = colors.T
-    ply_types = {"<f4": "float", "u1": "uchar"}
-    header = [
-        "ply",
-        f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
-        "comment written by ltnet",
-        f"element vertex {len(points)}",
-        *(f"property {ply_types[kind]} {name}" for name, kind in fields),
-        "end_header",
-    ]
-    with open(Path(path), "wb") as file:
-        file.write(("\n".join(header) + "\n").encode("ascii"))
-        if binary:
-            file.write(vertices.tobytes())
-        elif len(points):
-            table = points.astype(np.float64)
-            fmt = ["%.7g"] * 3
-            if colors is not None:
-                table = np.hstack([table, colors])
-                fmt += ["%d"] * 3
-            np.savetxt(file, table, fmt=fmt)

@@ -314,7 +314,7 @@ def write_point_cloud(
     """
     import numpy as np
 
-    from ..visualize import write_ply
+    from ..data.formats import write_ply
 
     points, colors = calibration.point_cloud(disparity, image, depth_range)
     write_ply(path, points, colors, binary=binary)
