@@ -22,6 +22,15 @@ def pytest_configure(config):
     )
 
 
+def pytest_ignore_collect(collection_path, config):
+    """conftest.py files are not collected for doctests (they hold fixtures, no examples): several
+    of them, imported as doctest modules, would all be the module "conftest" and clash. They still
+    load as conftests."""
+    if collection_path.name == "conftest.py":
+        return True
+    return None
+
+
 def pytest_runtest_setup(item):
     if item.get_closest_marker("bf16_inference"):
         reason = bf16_inference_skip_reason()
