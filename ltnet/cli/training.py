@@ -156,6 +156,12 @@ def add_training_options(parser: argparse.ArgumentParser) -> None:
         help="the fast model's features: mobilenet (starts from the default weights' backbone) or plain (faster)",
     )
     model.add_argument(
+        "--fast-context",
+        type=int,
+        choices=(0, 1, 2),
+        help="the fast model's hourglass levels below 1/16 (1/32, 1/64): reach across large textureless surfaces",
+    )
+    model.add_argument(
         "--init-imagenet",
         nargs="?",
         const=DEFAULT_IMAGENET,

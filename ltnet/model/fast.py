@@ -30,12 +30,13 @@ from .backbone import FEATURE_CHANNELS, MobileNetV2Backbone
 from .constants import COST_SCALE, DEFAULT_MAX_DISP, DISP_MULTIPLE, TOP_K
 from .inputs import OperatorChoice, check_pair, peak_mass
 from .layers import BasicConv, leaky_relu
-from .upsampling import NEIGHBOURS, context_upsample
+from .upsampling import NEIGHBOURS, context_upsample_from_logits
 
 __all__ = [
     "FastLTNet",
     "PlainFeatures",
     "StackedInputConv",
+    "CONTEXT_CHANNELS",
     "FEATURES",
     "FAST_MODEL",
     "FAST_OUTPUT_NAMES",
@@ -57,6 +58,10 @@ MATCH_CHANNELS = 32  # the matching descriptor fed to the correlation
 TARGET_CHANNELS = 4  # GTV channels: target features per disparity
 # The 2-D hourglass over the volume: channels at 1/4, 1/8, 1/16.
 HOURGLASS_CHANNELS = (32, 48, 64)
+# Context levels below 1/16 (``context=1``: 1/32, ``2``: 1/32 and 1/64): the receptive field of
+# three levels is about 130 px, less than a near textureless surface (the SceneFlow frame's box
+# face, 600 px wide, came out at disparity 0); at 1/32 and 1/64 they cost under 1 % of the FLOPs.
+CONTEXT_CHANNELS = (96, 128)
 GUIDE_CHANNELS = 32  # the upsampling-weight head
 # Train-mode outputs, their loss weights and the ground truth each is compared with (see
 # ltnet.losses.LTNetLoss): the final disparity, both views' 1/4 top-k disparities x4, and
@@ -136,15 +141,17 @@ class PlainFeatures(nn.Module):
 
 
 class VolumeHourglass(nn.Module):
-    """2-D hourglass over a cost volume whose disparities are channels: 1/4 -> 1/8 -> 1/16 and back,
-    skip connections added, then a 3x3 convolution to D cost channels (higher = more likely).
+    """2-D hourglass over a cost volume whose disparities are channels: 1/4 -> 1/8 -> 1/16 (and
+    with ``context`` on to 1/32, 1/64) and back, skip connections added, then a 3x3 convolution to
+    D cost channels (higher = more likely).
 
     Args:
         in_channels: channels of the stacked volume and guide features.
         num_bins: D, the cost channels out.
+        context: context levels below 1/16, 0 to ``len(CONTEXT_CHANNELS)``.
     """
 
-    def __init__(self, in_channels: int, num_bins: int) -> None:
+    def __init__(self, in_channels: int, num_bins: int, context: int = 0) -> None:
         super().__init__()
         c4, c8, c16 = HOURGLASS_CHANNELS
         self.stem = nn.Sequential(StackedInputConv(in_channels, c4), _conv(c4, c4))
@@ -155,12 +162,40 @@ class VolumeHourglass(nn.Module):
         self.up4 = _conv(c8, c4, 1)
         self.fuse4 = _conv(c4, c4)
         self.cost = nn.Conv2d(c4, num_bins, 3, 1, 1)
+        channels = (c16,) + CONTEXT_CHANNELS[:context]
+        self.context_down = nn.ModuleList(
+            nn.Sequential(_conv(a, b, stride=2), _conv(b, b)) for a, b in zip(channels, channels[1:])
+        )
+        # Back up, level by level: a 1x1 BasicConv and a 3x3 fusion above each level but the last,
+        # and into 1/16 a plain 1x1 convolution that starts at zero, so that a network with context
+        # starts as the one without it (``--init-weights`` a checkpoint without context).
+        self.context_up = nn.ModuleList(_conv(b, a, 1) for a, b in zip(channels[1:-1], channels[2:]))
+        self.context_fuse = nn.ModuleList(_conv(a, a) for a in channels[1:-1])
+        self.context_out = nn.Conv2d(channels[1], c16, 1) if context else None
+        if self.context_out is not None:
+            nn.init.zeros_(self.context_out.weight)
+            nn.init.zeros_(self.context_out.bias)
+
+    def _context(self, x16: torch.Tensor) -> torch.Tensor:
+        """x16 plus what the coarser levels add (x16 itself without context levels)."""
+        if self.context_out is None:
+            return x16
+        levels = [x16]
+        for down in self.context_down:
+            levels.append(down(levels[-1]))
+        y = levels[-1]
+        for level in range(len(levels) - 2, 0, -1):
+            up = F.interpolate(
+                self.context_up[level - 1](y), size=levels[level].shape[-2:], mode="bilinear", align_corners=False
+            )
+            y = self.context_fuse[level - 1](levels[level] + up)
+        return x16 + F.interpolate(self.context_out(y), size=x16.shape[-2:], mode="bilinear", align_corners=False)
 
     def forward(self, *volume: torch.Tensor) -> torch.Tensor:
         """The parts of the stacked volume, (B, C_i, h, w) each, C_in in all -> (B, D, h, w)."""
         x4 = self.stem[1](self.stem[0](*volume))
         x8 = self.down8(x4)
-        x16 = self.down16(x8)
+        x16 = self._context(self.down16(x8))
         # 1x1 convolutions at the coarse level, then bilinear upsampling: a quarter of the
         # multiply-adds of a transposed convolution, and no checkerboard.
         up = F.interpolate(self.up8(x16), size=x8.shape[-2:], mode="bilinear", align_corners=False)
@@ -182,6 +217,8 @@ class FastLTNet(OperatorChoice, nn.Module):
             native kernels. Default: False.
         features: the feature extractor, one of :data:`FEATURES`: "mobilenet" (the shipped
             weights) or "plain" (faster, docs/realtime.md). Default: "mobilenet".
+        context: hourglass levels below 1/16 (:data:`CONTEXT_CHANNELS`), 0, 1 or 2: a receptive
+            field for near textureless surfaces. Default: 0.
 
     Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
     1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
@@ -202,15 +239,22 @@ class FastLTNet(OperatorChoice, nn.Module):
     loss_targets = FAST_LOSS_TARGETS
 
     def __init__(
-        self, max_disp: int = DEFAULT_MAX_DISP, reference_ops: bool = False, features: str = FEATURES[0]
+        self,
+        max_disp: int = DEFAULT_MAX_DISP,
+        reference_ops: bool = False,
+        features: str = FEATURES[0],
+        context: int = 0,
     ) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
             raise ValueError(f"FastLTNet: max_disp must be a positive multiple of {DISP_MULTIPLE}, got {max_disp!r}")
         if features not in FEATURES:
             raise ValueError(f"FastLTNet: features must be one of {FEATURES}, got {features!r}")
+        if not isinstance(context, int) or isinstance(context, bool) or not 0 <= context <= len(CONTEXT_CHANNELS):
+            raise ValueError(f"FastLTNet: context must be an int from 0 to {len(CONTEXT_CHANNELS)}, got {context!r}")
         self.max_disp = max_disp
         self.features = features
+        self.context = context
         self.reference_ops = reference_ops
         if features == "mobilenet":
             c2, c4, c8 = FEATURE_CHANNELS[:BACKBONE_BLOCKS]
@@ -224,7 +268,7 @@ class FastLTNet(OperatorChoice, nn.Module):
         self.match = nn.Conv2d(FEATURE_CHANNELS_4, MATCH_CHANNELS, 1)
         self.target = nn.Conv2d(FEATURE_CHANNELS_4, TARGET_CHANNELS, 1, bias=False)
         volume_channels = self.num_bins * (1 + TARGET_CHANNELS) + FEATURE_CHANNELS_4
-        self.hourglass = VolumeHourglass(volume_channels, self.num_bins)
+        self.hourglass = VolumeHourglass(volume_channels, self.num_bins, context)
         # Upsampling weights: 1/4 feature + 1/2 map (unshuffled by 2) + image (unshuffled by 4) +
         # the 1/4 disparity -> 9 weights for each of the 4x4 full-resolution pixels.
         guide_in = FEATURE_CHANNELS_4 + 4 * c2 + COST_SCALE * COST_SCALE * 3 + 1
@@ -269,9 +313,8 @@ class FastLTNet(OperatorChoice, nn.Module):
             F.pixel_unshuffle(image, COST_SCALE),
             disp_low.to(feature.dtype) / self.num_bins,
         )
-        logits = F.pixel_shuffle(self.upsample_weights(self.guide[1](guide)), COST_SCALE)  # (B, 9, H, W)
-        weights = torch.softmax(logits.float(), dim=1)
-        return context_upsample(disp_low, weights) * COST_SCALE
+        logits = self.upsample_weights(self.guide[1](guide))  # (B, 9 x 4 x 4, h, w)
+        return context_upsample_from_logits(disp_low, logits) * COST_SCALE
 
     def _run(self, left: torch.Tensor, right: torch.Tensor, right_view: bool) -> dict[str, torch.Tensor]:
         check_pair("FastLTNet", left, right, self.max_disp)
@@ -335,7 +378,13 @@ class FastLTNet(OperatorChoice, nn.Module):
 
     def metadata(self) -> dict[str, Any]:
         """What :func:`ltnet.model.loading.load_model` needs to rebuild this model."""
-        return {"model": FAST_MODEL, "max_disp": self.max_disp, "features": self.features, "ltnet_version": __version__}
+        return {
+            "model": FAST_MODEL,
+            "max_disp": self.max_disp,
+            "features": self.features,
+            "context": self.context,
+            "ltnet_version": __version__,
+        }
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""

@@ -254,7 +254,10 @@ def _build_fast(
     trained = int(metadata["max_disp"])
     _check_fast_range(trained, max_disp, what)
     model = FastLTNet(
-        max_disp=trained, reference_ops=reference_ops, features=str(metadata.get("features", "mobilenet"))
+        max_disp=trained,
+        reference_ops=reference_ops,
+        features=str(metadata.get("features", "mobilenet")),
+        context=int(metadata.get("context", 0)),
     )
     ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
     model.load_state_dict(state_dict)
@@ -305,7 +308,9 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
     """
     state_dict, metadata, where = _read(weights, what)
     if getattr(model, "model_name", "default") == "fast" and (
-        checkpoint_model(metadata) != "fast" or metadata.get("features", "mobilenet") != model.features
+        checkpoint_model(metadata) != "fast"
+        or metadata.get("features", "mobilenet") != model.features
+        or int(metadata.get("context", 0)) != model.context
     ):
         _load_shared_into_fast(model, state_dict, f"{what} {where}")
         return
@@ -321,7 +326,9 @@ def _load_shared_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torc
     two share is copied, the rest keeps its initialisation. From an LTNet checkpoint that is the
     MobileNetV2 blocks (``feature.conv_stem``, ``feature.bn1``, ``feature.block0`` .. ``block2``,
     for ``features="mobilenet"``); from a fast checkpoint with other features, everything after
-    the features (match, target, hourglass, upsampling weights)."""
+    the features (match, target, hourglass, upsampling weights); from one with other context
+    levels, all but those levels (a new level's output starts at zero, so the network starts as
+    the checkpoint's)."""
     own = model.state_dict()
     shared = {k: v for k, v in state_dict.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
     if model.features == "mobilenet":

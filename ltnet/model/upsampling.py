@@ -23,6 +23,7 @@ __all__ = [
     "make_spx_2",
     "make_spx",
     "context_upsample",
+    "context_upsample_from_logits",
 ]
 
 # A 3x3 neighbourhood: 9 weights per full-resolution pixel.
@@ -73,3 +74,36 @@ def context_upsample(disp: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     # channels-last when the convolutions before them are (ltnet.model.optimize).
     weights = weights.reshape(B, NEIGHBOURS, h, f, w, f)
     return (neighbours * weights).sum(dim=1).reshape(B, 1, h * f, w * f)
+
+
+def context_upsample_from_logits(disp: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """:func:`context_upsample` with softmax weights, from logits predicted at 1/4 resolution.
+
+    ``logits`` channel ``16 k + 4 u + v`` is neighbour k's logit for the full-resolution pixel
+    (4i + u, 4j + v) of 1/4 pixel (i, j), the order ``F.pixel_shuffle(logits, 4)`` puts at full
+    resolution: the result equals ``context_upsample(disp, softmax(pixel_shuffle(logits, 4), 1))``.
+    Working at 1/4 resolution avoids shuffling 144 channels to full resolution and a softmax
+    across channels there (a third of the fast model's time outside its convolutions at
+    320x640, docs/realtime.md); only the 16 values of each 1/4 pixel are shuffled.
+
+    Args:
+        disp: (B, 1, h, w).
+        logits: (B, 9 * 16, h, w).
+
+    Returns:
+        (B, 1, 4h, 4w), in the units of ``disp``, float32 (the softmax runs in float32).
+    """
+    B, _, h, w = disp.shape
+    f = COST_SCALE
+    if logits.shape != (B, NEIGHBOURS * f * f, h, w):
+        raise ValueError(
+            f"context_upsample_from_logits: logits must be {(B, NEIGHBOURS * f * f, h, w)} for disp "
+            f"{tuple(disp.shape)}, got {tuple(logits.shape)}"
+        )
+    # Pixel-major (B, h, w, 9, 16): a view of the channels-last logits the optimised network's
+    # convolutions give, and each softmax reads 9 values 16 floats apart instead of 9 planes apart.
+    logits = logits.permute(0, 2, 3, 1).reshape(B, h, w, NEIGHBOURS, f * f)
+    weights = torch.softmax(logits.float(), dim=3)
+    neighbours = F.unfold(disp.float(), NEIGHBOURHOOD, padding=NEIGHBOURHOOD // 2).view(B, NEIGHBOURS, h, w)
+    blocks = (weights * neighbours.permute(0, 2, 3, 1).unsqueeze(-1)).sum(dim=3)  # (B, h, w, 16)
+    return F.pixel_shuffle(blocks.permute(0, 3, 1, 2), f)

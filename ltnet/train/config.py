@@ -100,6 +100,7 @@ class TrainConfig:
             real-time :class:`~ltnet.model.fast.FastLTNet`, whose weights are tied to max_disp).
         fast_features: the fast model's feature extractor, "mobilenet" or "plain"
             (:data:`ltnet.model.fast.FEATURES`).
+        fast_context: the fast model's hourglass levels below 1/16, 0, 1 or 2.
         warp_rounding: the LRR forward warp's rounding, "nearest" or "floor".
         reference_ops: use the plain-torch operators instead of the native kernels.
         init_imagenet: torchvision's ImageNet MobileNetV2 file to initialise the backbone.
@@ -163,6 +164,7 @@ class TrainConfig:
     max_disp: int = DEFAULT_MAX_DISP
     model: str = "default"
     fast_features: str = "mobilenet"
+    fast_context: int = 0
     warp_rounding: str = "nearest"
     reference_ops: bool = False
     init_imagenet: str | None = None
@@ -247,6 +249,8 @@ class TrainConfig:
             raise ValueError(f"--model must be one of {MODELS}, got {self.model!r}")
         if self.fast_features not in ("mobilenet", "plain"):
             raise ValueError(f"--fast-features must be 'mobilenet' or 'plain', got {self.fast_features!r}")
+        if self.fast_context not in (0, 1, 2):
+            raise ValueError(f"--fast-context must be 0, 1 or 2, got {self.fast_context!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISION_CHOICES:
@@ -420,6 +424,7 @@ _INT = {
     "val_limit",
     "synthetic_length",
     "max_disp",
+    "fast_context",
     "steps",
     "epochs",
     "batch_size",

@@ -68,7 +68,12 @@ def build_model(config: TrainConfig) -> nn.Module:
     if config.model == "fast":
         from ltnet.model.fast import FastLTNet
 
-        model = FastLTNet(max_disp=config.max_disp, reference_ops=config.reference_ops, features=config.fast_features)
+        model = FastLTNet(
+            max_disp=config.max_disp,
+            reference_ops=config.reference_ops,
+            features=config.fast_features,
+            context=config.fast_context,
+        )
     else:
         model = LTNet(max_disp=config.max_disp, warp_rounding=config.warp_rounding, reference_ops=config.reference_ops)
     if config.init_imagenet:

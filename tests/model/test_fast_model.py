@@ -225,3 +225,54 @@ def test_plain_features_variant_runs_saves_and_warm_starts_from_the_mobilenet_on
     assert not torch.equal(plain.feature.level2.conv.weight[:, :3], trained_like.feature.conv_stem.weight[:16])
     with pytest.raises(ValueError, match="features must be one of"):
         FastLTNet(max_disp=64, features="resnet")
+
+
+def test_context_levels_start_as_the_checkpoint_without_them_then_learn(tmp_path, trained_like):
+    source = tmp_path / "no_context.pt"
+    trained_like.save(source)
+    left, right = _pair(height=128, width=256, seed=7)
+    for context in (1, 2):
+        torch.manual_seed(4)
+        deep = FastLTNet(max_disp=64, context=context)
+        load_weights_into(deep, source, "--init-weights")
+        with torch.no_grad():
+            # The new levels' output convolution starts at zero: the same function as the source.
+            torch.testing.assert_close(deep.eval()(left, right), trained_like(left, right))
+        # ... yet it is not stuck there: the loss reaches the zero convolution and the levels below it.
+        outputs = deep.train()(left, right)
+        sum(o.mean() for o in outputs).backward()
+        assert deep.hourglass.context_out.weight.grad.abs().sum() > 0
+        assert len(deep.hourglass.context_down) == context
+        path = tmp_path / f"context{context}.pt"
+        deep.eval().save(path)
+        loaded = load_model(path, max_disp=64)
+        assert loaded.context == context and loaded.metadata()["context"] == context
+        with torch.no_grad():
+            torch.testing.assert_close(loaded(left, right), deep(left, right))
+    # Checkpoints written before context levels existed load as context 0.
+    assert load_model(source, max_disp=64).context == 0
+    for bad in (3, -1, True, 1.0):
+        with pytest.raises(ValueError, match="context must be an int from 0 to 2"):
+            FastLTNet(max_disp=64, context=bad)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_upsampling_from_quarter_resolution_logits_is_the_full_resolution_softmax(channels_last):
+    from torch.nn import functional as F
+
+    from ltnet.model.upsampling import context_upsample, context_upsample_from_logits
+
+    g = torch.Generator().manual_seed(11)
+    disp = torch.rand(2, 1, 5, 7, generator=g) * 16
+    logits = torch.randn(2, 144, 5, 7, generator=g) * 3
+    if channels_last:
+        logits = logits.contiguous(memory_format=torch.channels_last)
+    expected = context_upsample(disp, torch.softmax(F.pixel_shuffle(logits, 4), dim=1))
+    torch.testing.assert_close(context_upsample_from_logits(disp, logits), expected)
+    # By hand at one pixel: full-resolution (4 * 2 + 1, 4 * 3 + 2) lies in 1/4 pixel (2, 3),
+    # sub-pixel (1, 2), whose neighbour k has logit channel 16 k + 4 * 1 + 2.
+    weights = torch.softmax(logits[0, [16 * k + 6 for k in range(9)], 2, 3], dim=0)
+    neighbours = disp[0, 0, 1:4, 2:5].reshape(9)
+    torch.testing.assert_close(context_upsample_from_logits(disp, logits)[0, 0, 9, 14], (weights * neighbours).sum())
+    with pytest.raises(ValueError, match="logits must be"):
+        context_upsample_from_logits(disp, logits[:, :9])

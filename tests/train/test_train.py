@@ -826,3 +826,18 @@ class TestFastPath:
                 assert (value - plain_weights[key]).abs().max().item() <= 2 * steps * lr, key
             else:
                 torch.testing.assert_close(value, plain_weights[key], rtol=1e-4, atol=1e-4, msg=key)
+
+
+def test_fast_model_options_build_the_network_they_name_and_its_checkpoint_says_so(data, tmp_path):
+    """`--model fast --fast-features plain --fast-context 1`: the run trains that network, records
+    the options, and its weights load back as it (features and context from the checkpoint)."""
+    out = tmp_path / "fast"
+    options = [*tiny(data), "--steps", "2", "--model", "fast", "--fast-features", "plain", "--fast-context", "1"]
+    assert run_cli(["train", *options, "--out", out]) == 0
+    recorded = json.loads((out / "config.json").read_text())["config"]
+    assert (recorded["model"], recorded["fast_features"], recorded["fast_context"]) == ("fast", "plain", 1)
+    model = load_saved(out / "last.pt")
+    assert (model.model_name, model.features, model.context) == ("fast", "plain", 1)
+    assert len(model.hourglass.context_down) == 1
+    with pytest.raises(ValueError, match="--fast-context must be 0, 1 or 2"):
+        make_config(overrides={"dataset": "synthetic", "steps": 1, "fast_context": 3})
