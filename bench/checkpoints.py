@@ -6,8 +6,10 @@
 The set and its score are :mod:`ltnet.train.validation`'s: Motorcycle, Teddy and the SceneFlow frame
 (EPE, bad-3 against the ground truth) and the OAK-D pairs (photometric proxy; ``--oakd DIR`` or
 ``$LTNET_OAKD``, skipped when absent). The **score** of a checkpoint is the mean over the four
-of its error divided by StereoSGBM's: below 1 where it beats SGBM on average. The montage shows,
-per OAK-D pair, the left image, each checkpoint's disparity and SGBM's on one colour scale.
+of its error divided by StereoSGBM's: below 1 where it beats SGBM on average. A pair whose
+ground truth reaches beyond ``--max-disp`` is left out, with a line that says so (weights for a
+64 px search are scored on Motorcycle, Teddy and OAK-D). The montage shows, per OAK-D pair, the
+left image, each checkpoint's disparity and SGBM's on one colour scale.
 """
 
 from __future__ import annotations
@@ -48,7 +50,14 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     oakd = oakd_pairs(args.oakd)
-    refs = sgbm_references(load_pairs(), oakd)
+    pairs = []
+    for pair in load_pairs():
+        reach = float(pair.gt[pair.valid].max())
+        if reach > args.max_disp:
+            print(f"  {pair.name} left out: its ground truth reaches {reach:.0f} px, beyond --max-disp {args.max_disp}")
+        else:
+            pairs.append(pair)
+    refs = sgbm_references(pairs, oakd)
     sgbm_row = {"weights": "StereoSGBM", "score": 1.0, **({"oakd": refs.oakd_error} if oakd else {})}
     for name, m in refs.metrics.items():
         sgbm_row[f"{name}_epe"], sgbm_row[f"{name}_bad3"] = m["epe"], m["bad3"]

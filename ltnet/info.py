@@ -6,7 +6,7 @@ import platform
 
 import torch
 
-from .model.loading import default_weights_available, packaged_metadata
+from .model.loading import default_weights_available, packaged_fast_ranges, packaged_metadata
 from .precision import onednn_isa_cap, read_cpuinfo, resolve_precision
 
 __all__ = ["model_summary", "runtime_info"]
@@ -48,8 +48,14 @@ def _cpuinfo() -> tuple[str, list[str]]:
 
 def model_summary(model: str) -> str:
     """What the packaged weights of ``model`` ("default" or "fast") were measured to give and cost,
-    from their release record (the checkpoint's metadata), or that none are shipped."""
-    meta = packaged_metadata(model)
+    from their release record (the checkpoint's metadata), or that none are shipped. The fast
+    model ships one file per search range: each gets its own summary, the widest range first."""
+    if model == "fast" and len(ranges := packaged_fast_ranges()) > 1:
+        return " | ".join(f"{trained} px: {_summary(packaged_metadata(model, trained))}" for trained in ranges[::-1])
+    return _summary(packaged_metadata(model))
+
+
+def _summary(meta: dict | None) -> str:
     if meta is None:
         return "not shipped (random init)"
     parts = ["shipped" + (" (preliminary)" if meta.get("preliminary") else "")]

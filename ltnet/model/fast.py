@@ -37,6 +37,7 @@ __all__ = [
     "PlainFeatures",
     "StackedInputConv",
     "CONTEXT_CHANNELS",
+    "narrow_range",
     "FEATURES",
     "FAST_MODEL",
     "FAST_OUTPUT_NAMES",
@@ -389,6 +390,39 @@ class FastLTNet(OperatorChoice, nn.Module):
     def save(self, path: str | os.PathLike) -> None:
         """Write ``{"state_dict": ..., "metadata": ...}`` (see :mod:`ltnet.model.checkpoint`)."""
         _ckpt.write_checkpoint(path, self.state_dict(), self.metadata())
+
+
+def narrow_range(state_dict: dict[str, torch.Tensor], max_disp: int) -> dict[str, torch.Tensor]:
+    """A fast network's weights for a narrower search: the start of a network trained for
+    ``max_disp`` from one trained for a wider range (``--init-weights`` does it).
+
+    The cost head and the hourglass's first layer are the only tensors whose shape depends on
+    the range: the head keeps its first D outputs, the first layer the columns of the first D
+    correlation bins and of the first D bins of each target channel (the volume is stacked
+    correlation (D), then target channel by channel (TARGET_CHANNELS x D), then the feature).
+    The result computes what the wide network would with its volume zero beyond D.
+
+    Args:
+        state_dict: a FastLTNet's weights (any range of at least ``max_disp``).
+        max_disp: the narrower range, px, a multiple of 32.
+
+    Raises:
+        ValueError: ``max_disp`` is wider than the weights' range.
+    """
+    head = state_dict["hourglass.cost.weight"]
+    wide, narrow = head.shape[0], max_disp // COST_SCALE
+    if narrow > wide:
+        raise ValueError(f"narrow_range: the weights search {wide * COST_SCALE} px, cannot widen them to {max_disp}")
+    first = state_dict["hourglass.stem.0.conv.weight"]  # (C_out, D + TARGET_CHANNELS x D + feature, 1, 1)
+    columns = list(range(narrow))
+    for channel in range(TARGET_CHANNELS):
+        columns += range(wide + channel * wide, wide + channel * wide + narrow)
+    columns += range(wide * (1 + TARGET_CHANNELS), first.shape[1])
+    out = dict(state_dict)
+    out["hourglass.stem.0.conv.weight"] = first[:, columns].clone()
+    out["hourglass.cost.weight"] = head[:narrow].clone()
+    out["hourglass.cost.bias"] = state_dict["hourglass.cost.bias"][:narrow].clone()
+    return out
 
 
 def _soft_argmin(cost: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,8 @@ __all__ = [
     "WeightsLike",
     "checkpoint_model",
     "packaged_metadata",
+    "packaged_fast_ranges",
+    "FAST_WEIGHTS_RESOURCES",
     "NoDefaultWeightsWarning",
     "PreliminaryWeightsWarning",
     "default_weights_available",
@@ -38,7 +40,11 @@ WeightsLike = str | os.PathLike | Mapping[str, Any] | None
 # Packaged weights of each model (checkpoints with metadata), looked up inside the installed package.
 DEFAULT_WEIGHTS_PACKAGE = "ltnet"
 DEFAULT_WEIGHTS_RESOURCE = ("weights", "ltnet_default.pt")
-WEIGHTS_RESOURCES = {"default": DEFAULT_WEIGHTS_RESOURCE, "fast": ("weights", "ltnet_fast.pt")}
+# The fast model's cost head has one output a bin, so its weights are tied to their range: one
+# file per trained range, and a search of max_disp px runs the smallest shipped range that
+# covers it (64 px: a third of the 192 px volume, hourglass input and head).
+FAST_WEIGHTS_RESOURCES = {64: ("weights", "ltnet_fast_64.pt"), DEFAULT_MAX_DISP: ("weights", "ltnet_fast.pt")}
+WEIGHTS_RESOURCES = {"default": DEFAULT_WEIGHTS_RESOURCE, "fast": FAST_WEIGHTS_RESOURCES[DEFAULT_MAX_DISP]}
 # Seed of the random initialisation used when no default weights are shipped: repeatable runs.
 RANDOM_INIT_SEED = 0
 NO_DEFAULT_WEIGHTS_MESSAGE = (
@@ -57,11 +63,26 @@ class PreliminaryWeightsWarning(UserWarning):
     (their metadata says how far); pass weights of your own for real work."""
 
 
-def _default_weights(model: str = "default"):
+def _resource(parts: tuple[str, ...]):
     resource = importlib.resources.files(DEFAULT_WEIGHTS_PACKAGE)
-    for part in WEIGHTS_RESOURCES[model]:  # one part per joinpath: Python 3.10 takes only one
+    for part in parts:  # one part per joinpath: Python 3.10 takes only one
         resource = resource.joinpath(part)
     return resource
+
+
+def _default_weights(model: str = "default", max_disp: int | None = None):
+    """The packaged weights file of ``model``; for "fast" with a ``max_disp``, the file of the
+    smallest shipped range that covers it (the 192 px one when none does: it refuses wider)."""
+    if model == "fast" and max_disp is not None:
+        for trained in packaged_fast_ranges():
+            if trained >= max_disp:
+                return _resource(FAST_WEIGHTS_RESOURCES[trained])
+    return _resource(WEIGHTS_RESOURCES[model])
+
+
+def packaged_fast_ranges() -> list[int]:
+    """The search ranges (px) of the fast-model weights files the package ships, ascending."""
+    return [trained for trained, parts in sorted(FAST_WEIGHTS_RESOURCES.items()) if _resource(parts).is_file()]
 
 
 def default_weights_available(model: str = "default") -> bool:
@@ -72,12 +93,13 @@ def default_weights_available(model: str = "default") -> bool:
     return _default_weights(model).is_file()
 
 
-def packaged_metadata(model: str = "default") -> dict[str, Any] | None:
+def packaged_metadata(model: str = "default", max_disp: int | None = None) -> dict[str, Any] | None:
     """The release record (checkpoint metadata) of the packaged weights of ``model``, or None
-    when none are shipped."""
+    when none are shipped; for "fast", those that a search of ``max_disp`` px runs (None: the
+    192 px ones)."""
     if not default_weights_available(model):
         return None
-    with importlib.resources.as_file(_default_weights(model)) as path:
+    with importlib.resources.as_file(_default_weights(model, max_disp)) as path:
         return ckpt.read_checkpoint(ckpt.load_file(path, "packaged_metadata"))[1]
 
 
@@ -267,7 +289,7 @@ def _build_fast(
 def _load_default(
     max_disp: int, warp_rounding: str | None, reference_ops: bool, what: str, model: str = "default"
 ) -> torch.nn.Module:
-    resource = _default_weights(model)
+    resource = _default_weights(model, max_disp)
     if not resource.is_file():
         warnings.warn(NO_DEFAULT_WEIGHTS_MESSAGE, NoDefaultWeightsWarning, stacklevel=4)
         # fork_rng: seed the init without touching the caller's random stream.
@@ -299,7 +321,8 @@ def _load_default(
 def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mapping[str, Any], what: str) -> None:
     """Load a checkpoint's weights (ours or published) into an existing LTNet, keeping its
     configuration (max_disp, warp rounding, device). A state_dict that does not fit raises a
-    ValueError naming the keys: a user error, not a bug.
+    ValueError naming the keys: a user error, not a bug. A fast network starts from fast weights
+    of a wider range through :func:`~ltnet.model.fast.narrow_range`.
 
     Args:
         model: the network to fill in place.
@@ -307,6 +330,19 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
         what: the caller (e.g. ``"--init-weights"``), for the messages.
     """
     state_dict, metadata, where = _read(weights, what)
+    if (
+        getattr(model, "model_name", "default") == "fast"
+        and checkpoint_model(metadata) == "fast"
+        and int(metadata.get("max_disp", model.max_disp)) != model.max_disp
+    ):
+        from .fast import narrow_range
+
+        if int(metadata["max_disp"]) < model.max_disp:
+            raise ValueError(
+                f"{what}: {where} was trained for {metadata['max_disp']} px; a fast network for "
+                f"{model.max_disp} px can start only from weights of that range or wider"
+            )
+        state_dict = narrow_range(state_dict, model.max_disp)
     if getattr(model, "model_name", "default") == "fast" and (
         checkpoint_model(metadata) != "fast"
         or metadata.get("features", "mobilenet") != model.features

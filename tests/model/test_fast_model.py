@@ -276,3 +276,46 @@ def test_upsampling_from_quarter_resolution_logits_is_the_full_resolution_softma
     torch.testing.assert_close(context_upsample_from_logits(disp, logits)[0, 0, 9, 14], (weights * neighbours).sum())
     with pytest.raises(ValueError, match="logits must be"):
         context_upsample_from_logits(disp, logits[:, :9])
+
+
+def test_narrowed_weights_compute_the_wide_network_with_its_volume_zero_beyond_the_range(tmp_path):
+    from ltnet.model.fast import TARGET_CHANNELS, narrow_range
+
+    torch.manual_seed(8)
+    wide = FastLTNet(max_disp=128, features="plain", context=1)
+    with torch.no_grad():
+        wide.train()(*_pair(seed=9))
+        torch.nn.init.normal_(wide.hourglass.context_out.weight, std=0.05)
+    wide.eval()
+    # By hand: the first layer's columns are 32 correlation bins, 4 x 32 target bins, 32 feature
+    # channels; 64 px keeps bins 0-15 of the first five groups and every feature column.
+    state = {k: v.clone() for k, v in wide.state_dict().items()}
+    state["hourglass.stem.0.conv.weight"] = torch.arange(5 * 32 + 32, dtype=torch.float32).expand(32, -1)[
+        ..., None, None
+    ]
+    kept = narrow_range(state, 64)["hourglass.stem.0.conv.weight"][0, :, 0, 0].long().tolist()
+    assert kept == [g * 32 + d for g in range(5) for d in range(16)] + list(range(160, 192))
+    # The narrowed network's hourglass on a 16-bin volume is the wide one's on that volume padded
+    # with zeros to 32 bins, in its first 16 cost channels.
+    narrow = FastLTNet(max_disp=64, features="plain", context=1)
+    path = tmp_path / "wide.pt"
+    wide.save(path)
+    load_weights_into(narrow, path, "--init-weights")
+    narrow.eval()
+    g = torch.Generator().manual_seed(10)
+    corr = torch.randn(1, 16, 16, 32, generator=g)
+    target = torch.randn(1, TARGET_CHANNELS, 16, 16, 32, generator=g)
+    feature = torch.randn(1, 32, 16, 32, generator=g)
+    padded_corr = torch.cat([corr, torch.zeros_like(corr)], 1)
+    padded_target = torch.cat([target, torch.zeros_like(target)], 2).reshape(1, TARGET_CHANNELS * 32, 16, 32)
+    with torch.no_grad():
+        expected = wide.hourglass(padded_corr, padded_target, feature)[:, :16]
+        got = narrow.hourglass(corr, target.reshape(1, TARGET_CHANNELS * 16, 16, 32), feature)
+    torch.testing.assert_close(got, expected)
+    narrow.save(tmp_path / "narrow.pt")
+    with pytest.raises(ValueError, match="trained for 64 px"):
+        load_weights_into(
+            FastLTNet(max_disp=128, features="plain", context=1), tmp_path / "narrow.pt", "--init-weights"
+        )
+    with pytest.raises(ValueError, match="cannot widen them"):
+        narrow_range(narrow.state_dict(), 128)
