@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 
 from ltnet.model.checkpoint import write_release_checkpoint
+from ltnet.model.loading import FAST_WEIGHTS_RESOURCES
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "ltnet" / "weights"
 # Per model: the packaged file and the document that records its runs.
@@ -37,9 +38,18 @@ def main() -> None:
     parser.add_argument("--model", choices=tuple(RELEASES), default="default", help="which packaged file")
     parser.add_argument("--speed", help="the measured time, as `ltnet info` should print it (machine named)")
     parser.add_argument("--preliminary", action="store_true", help="mark the weights preliminary (users are warned)")
+    parser.add_argument(
+        "--max-disp", type=int, default=None, help="fast model: the trained range, which picks the packaged file"
+    )
     parser.add_argument("--out", type=Path, default=None, help="default: the model's packaged file")
     args = parser.parse_args()
     out, doc = RELEASES[args.model]
+    if args.model == "fast" and args.max_disp is not None:
+        if args.max_disp not in FAST_WEIGHTS_RESOURCES:
+            parser.error(
+                f"--max-disp: the fast model ships ranges {sorted(FAST_WEIGHTS_RESOURCES)}, got {args.max_disp}"
+            )
+        out = WEIGHTS.parent.joinpath(*FAST_WEIGHTS_RESOURCES[args.max_disp])
     out = args.out or out
 
     report = json.loads(Path(args.scores).read_text())
@@ -52,7 +62,10 @@ def main() -> None:
         "preliminary": bool(args.preliminary),
         "validation_score": round(row["score"], 3),
     }
-    for pair in ("motorcycle", "teddy", "sceneflow"):
+    # The pairs scored: a narrow range leaves out those whose ground truth reaches beyond it.
+    pairs = [pair for pair in ("motorcycle", "teddy", "sceneflow") if f"{pair}_epe" in sgbm]
+    record["validation_pairs"] = pairs + (["oakd"] if "oakd" in row else [])
+    for pair in pairs:
         for metric in ("epe", "bad3", "epe_bf16"):
             if f"{pair}_{metric}" in row:
                 record[f"{pair}_{metric}"] = round(row[f"{pair}_{metric}"], 2 if "epe" in metric else 1)
@@ -63,7 +76,7 @@ def main() -> None:
         record["sgbm_oakd_photometric"] = round(sgbm["oakd"], 2)
     record["note"] = (
         f"synthetic training only; validation score {record['validation_score']} (mean error ratio to StereoSGBM "
-        f"over Motorcycle, Teddy, a SceneFlow frame and the OAK-D proxy, below 1 beats it): Motorcycle EPE "
+        f"over {', '.join(record['validation_pairs'])}, below 1 beats it): Motorcycle EPE "
         f"{record['motorcycle_epe']} px / bad-3 {record['motorcycle_bad3']} % (SGBM {record['sgbm_motorcycle_epe']} / "
         f"{record['sgbm_motorcycle_bad3']}), Teddy {record['teddy_epe']} / {record['teddy_bad3']} (SGBM "
         f"{record['sgbm_teddy_epe']} / {record['sgbm_teddy_bad3']}); {doc}"
