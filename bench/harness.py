@@ -36,6 +36,7 @@ __all__ = [
     "add_precision",
     "parse_size",
     "measure",
+    "measure_alternating",
     "cpu_model",
     "git_commit",
     "machine_info",
@@ -128,6 +129,42 @@ def measure(fn: Callable[[], object], *, min_time: float = 0.4, min_reps: int = 
         if len(times) >= MAX_REPS:
             break
     return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "reps": len(times)}
+
+
+def measure_alternating(
+    fns: dict[str, Callable[[], object]], *, min_time: float = 0.4, min_reps: int = 5, warmup: int = 2
+) -> dict[str, dict]:
+    """:func:`measure` for several calls at once, one call of each in turn, so that a ratio of
+    their times is not skewed by the machine's load drifting between two blocks of timing (on
+    these shared machines a run's median moves by a third from one minute to the next).
+
+    Args:
+        fns: name -> the call to time.
+        min_time: time for at least this many seconds in all...
+        min_reps: ...and at least this many rounds (at most :data:`MAX_REPS`).
+        warmup: untimed rounds first.
+
+    Returns:
+        name -> ``median_ms``, ``min_ms``, ``max_ms``, ``reps``.
+    """
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    start = time.perf_counter()
+    rounds = 0
+    while rounds < min_reps or time.perf_counter() - start < min_time:
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1e3)
+        rounds += 1
+        if rounds >= MAX_REPS:
+            break
+    return {
+        name: {"median_ms": statistics.median(t), "min_ms": min(t), "max_ms": max(t), "reps": len(t)}
+        for name, t in times.items()
+    }
 
 
 # --------------------------------------------------------------------------------- machine

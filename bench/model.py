@@ -16,8 +16,10 @@ The real-time rows (``--realtime``: only those) time what a user runs, ``StereoM
 images (the packaged weights, ``precision="auto"``), for the default and the fast model, against
 OpenCV's StereoSGBM (3-way, the validation set's settings: ``ltnet.sgbm.sgbm_disparity``
 without the left-right check) in the same process with the same threads, on the Motorcycle pair
-resized to each size; "x SGBM" is row time / SGBM time. The fast model's GFLOP and its time per
-part (forward hooks on the optimised network's parts; "operators and glue" is the rest) follow.
+resized to each size; "x SGBM" is row time / SGBM time, SGBM and the fast model timed call by call
+in turn (``harness.measure_alternating``) so that the machine's drift does not skew their ratio.
+The fast model's GFLOP and its time per part (forward hooks on the optimised network's parts;
+"operators and glue" is the rest) follow.
 
 The "compiled" rows are the optimised network through ``torch.compile`` (inductor, freezing,
 ``dynamic=False``), compiled afresh for each size and thread count; "first call s" is that compile
@@ -38,7 +40,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from ltnet.model import LTNet
 from ltnet.precision import bf16_inference_supported
 
-from .harness import add_threads, machine_info, measure, new_parser, print_table, write_json
+from .harness import add_threads, machine_info, measure, measure_alternating, new_parser, print_table, write_json
 
 SIZES = {"320x640/64": (320, 640, 64), "384x1248/192": (384, 1248, 192)}
 
@@ -175,15 +177,27 @@ def realtime_rows(sizes: list[str], threads_list: list[int], min_time: float) ->
             for threads in threads_list:
                 torch.set_num_threads(threads)
                 cv2.setNumThreads(threads)
-                sgbm = measure(
-                    lambda l=left, r=right, d=max_disp: sgbm_disparity(l, r, d, lr_check=None),
-                    min_time=min_time,
+                # SGBM and the fast model in turn (their ratio is the goal); the default model,
+                # 30x slower, on its own.
+                fast = matchers["fast model (StereoMatcher)"]
+                paired = measure_alternating(
+                    {
+                        "sgbm": lambda l=left, r=right, d=max_disp: sgbm_disparity(l, r, d, lr_check=None),
+                        "fast": lambda m=fast, l=left, r=right: m.compute(l, r),
+                    },
+                    min_time=2 * min_time,
                     min_reps=5,
                 )
+                sgbm = paired["sgbm"]
                 sgbm_ms = sgbm["median_ms"]
                 rows.append({"size": size, "threads": threads, "config": "StereoSGBM 3-way", "x_sgbm": 1.0, **sgbm})
                 for name, matcher in matchers.items():
-                    timing = measure(lambda m=matcher, l=left, r=right: m.compute(l, r), min_time=min_time, min_reps=3)
+                    if matcher is fast:
+                        timing = paired["fast"]
+                    else:
+                        timing = measure(
+                            lambda m=matcher, l=left, r=right: m.compute(l, r), min_time=min_time, min_reps=3
+                        )
                     row = {"size": size, "threads": threads, "config": f"{name}, {matcher.precision}", **timing}
                     row["x_sgbm"] = timing["median_ms"] / sgbm_ms
                     rows.append(row)
@@ -192,7 +206,6 @@ def realtime_rows(sizes: list[str], threads_list: list[int], min_time: float) ->
                         f"{row['x_sgbm']:.2f}x SGBM",
                         flush=True,
                     )
-                fast = matchers["fast model (StereoMatcher)"]
                 padded = fast.padded_size(H, W)
                 x = torch.randn(2, 1, 3, *padded, generator=torch.Generator().manual_seed(0))
                 with contextlib.nullcontext() if fast.precision == "fp32" else _context("bf16"):

@@ -85,6 +85,16 @@ def test_measure_times_at_least_min_reps_calls():
     assert timing["min_ms"] <= timing["median_ms"] <= timing["max_ms"]
 
 
+def test_measure_alternating_calls_each_in_turn():
+    order = []
+    timing = harness.measure_alternating(
+        {"a": lambda: order.append("a"), "b": lambda: order.append("b")}, min_time=0.0, min_reps=3, warmup=1
+    )
+    assert order == ["a", "b"] * 4  # one warm-up round, then three timed ones, interleaved
+    assert timing["a"]["reps"] == timing["b"]["reps"] == 3
+    assert timing["b"]["min_ms"] <= timing["b"]["median_ms"] <= timing["b"]["max_ms"]
+
+
 def test_print_table_shows_a_dash_for_a_missing_key(capsys):
     harness.print_table([{"a": 1.234}, {}], [("a", "A", ".1f")])
     assert capsys.readouterr().out.splitlines() == ["| A   |", "|-----|", "| 1.2 |", "|   - |"]
