@@ -162,6 +162,13 @@ def add_training_options(parser: argparse.ArgumentParser) -> None:
         help="the fast model's hourglass levels below 1/16 (1/32, 1/64): reach across large textureless surfaces",
     )
     model.add_argument(
+        "--fast-hourglass",
+        type=int,
+        nargs=3,
+        metavar=("C4", "C8", "C16"),
+        help="the fast model's hourglass channels at 1/4, 1/8, 1/16 (omitted: 32 48 64)",
+    )
+    model.add_argument(
         "--init-imagenet",
         nargs="?",
         const=DEFAULT_IMAGENET,

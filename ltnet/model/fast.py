@@ -37,6 +37,7 @@ __all__ = [
     "PlainFeatures",
     "StackedInputConv",
     "CONTEXT_CHANNELS",
+    "HOURGLASS_CHANNELS",
     "narrow_range",
     "FEATURES",
     "FAST_MODEL",
@@ -57,7 +58,10 @@ PLAIN_CHANNELS = (16, 32, 48)
 FEATURE_CHANNELS_4 = 32  # the decoded 1/4 feature
 MATCH_CHANNELS = 32  # the matching descriptor fed to the correlation
 TARGET_CHANNELS = 4  # GTV channels: target features per disparity
-# The 2-D hourglass over the volume: channels at 1/4, 1/8, 1/16.
+# The 2-D hourglass over the volume: channels at 1/4, 1/8, 1/16 (the default; ``hourglass_channels``
+# sets others). Its 1/4 width is the bottleneck every bin's cost passes: at 48 bins (192 px) through
+# 32 channels the cost's winner was right (within a bin) for 78 % of textured pixels below 64 px
+# and 19 % beyond 128, where the raw correlation's was right for 46 % (docs/realtime.md).
 HOURGLASS_CHANNELS = (32, 48, 64)
 # Context levels below 1/16 (``context=1``: 1/32, ``2``: 1/32 and 1/64): the receptive field of
 # three levels is about 130 px, less than a near textureless surface (the SceneFlow frame's box
@@ -150,11 +154,14 @@ class VolumeHourglass(nn.Module):
         in_channels: channels of the stacked volume and guide features.
         num_bins: D, the cost channels out.
         context: context levels below 1/16, 0 to ``len(CONTEXT_CHANNELS)``.
+        channels: the channels at 1/4, 1/8, 1/16.
     """
 
-    def __init__(self, in_channels: int, num_bins: int, context: int = 0) -> None:
+    def __init__(
+        self, in_channels: int, num_bins: int, context: int = 0, channels: tuple[int, int, int] = HOURGLASS_CHANNELS
+    ) -> None:
         super().__init__()
-        c4, c8, c16 = HOURGLASS_CHANNELS
+        c4, c8, c16 = channels
         self.stem = nn.Sequential(StackedInputConv(in_channels, c4), _conv(c4, c4))
         self.down8 = nn.Sequential(_conv(c4, c8, stride=2), _conv(c8, c8))
         self.down16 = nn.Sequential(_conv(c8, c16, stride=2), _conv(c16, c16))
@@ -220,6 +227,8 @@ class FastLTNet(OperatorChoice, nn.Module):
             weights) or "plain" (faster, docs/realtime.md). Default: "mobilenet".
         context: hourglass levels below 1/16 (:data:`CONTEXT_CHANNELS`), 0, 1 or 2: a receptive
             field for near textureless surfaces. Default: 0.
+        hourglass_channels: the hourglass's channels at 1/4, 1/8, 1/16. Default:
+            :data:`HOURGLASS_CHANNELS`.
 
     Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
     1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
@@ -245,6 +254,7 @@ class FastLTNet(OperatorChoice, nn.Module):
         reference_ops: bool = False,
         features: str = FEATURES[0],
         context: int = 0,
+        hourglass_channels: tuple[int, int, int] = HOURGLASS_CHANNELS,
     ) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
@@ -253,9 +263,17 @@ class FastLTNet(OperatorChoice, nn.Module):
             raise ValueError(f"FastLTNet: features must be one of {FEATURES}, got {features!r}")
         if not isinstance(context, int) or isinstance(context, bool) or not 0 <= context <= len(CONTEXT_CHANNELS):
             raise ValueError(f"FastLTNet: context must be an int from 0 to {len(CONTEXT_CHANNELS)}, got {context!r}")
+        hourglass_channels = tuple(hourglass_channels)
+        if len(hourglass_channels) != 3 or not all(
+            isinstance(c, int) and not isinstance(c, bool) and c > 0 for c in hourglass_channels
+        ):
+            raise ValueError(
+                f"FastLTNet: hourglass_channels must be 3 positive ints (1/4, 1/8, 1/16), got {hourglass_channels!r}"
+            )
         self.max_disp = max_disp
         self.features = features
         self.context = context
+        self.hourglass_channels = hourglass_channels
         self.reference_ops = reference_ops
         if features == "mobilenet":
             c2, c4, c8 = FEATURE_CHANNELS[:BACKBONE_BLOCKS]
@@ -269,7 +287,7 @@ class FastLTNet(OperatorChoice, nn.Module):
         self.match = nn.Conv2d(FEATURE_CHANNELS_4, MATCH_CHANNELS, 1)
         self.target = nn.Conv2d(FEATURE_CHANNELS_4, TARGET_CHANNELS, 1, bias=False)
         volume_channels = self.num_bins * (1 + TARGET_CHANNELS) + FEATURE_CHANNELS_4
-        self.hourglass = VolumeHourglass(volume_channels, self.num_bins, context)
+        self.hourglass = VolumeHourglass(volume_channels, self.num_bins, context, hourglass_channels)
         # Upsampling weights: 1/4 feature + 1/2 map (unshuffled by 2) + image (unshuffled by 4) +
         # the 1/4 disparity -> 9 weights for each of the 4x4 full-resolution pixels.
         guide_in = FEATURE_CHANNELS_4 + 4 * c2 + COST_SCALE * COST_SCALE * 3 + 1
@@ -384,6 +402,7 @@ class FastLTNet(OperatorChoice, nn.Module):
             "max_disp": self.max_disp,
             "features": self.features,
             "context": self.context,
+            "hourglass_channels": list(self.hourglass_channels),
             "ltnet_version": __version__,
         }
 

@@ -263,6 +263,12 @@ def _check_fast_range(trained: int, max_disp: int, what: str) -> None:
         )
 
 
+def _hourglass_channels(metadata: Mapping[str, Any]) -> tuple[int, ...]:
+    from .fast import HOURGLASS_CHANNELS
+
+    return tuple(int(c) for c in metadata.get("hourglass_channels", HOURGLASS_CHANNELS))
+
+
 def _build_fast(
     state_dict: dict, metadata: Mapping[str, Any], max_disp: int, reference_ops: bool, kind: str, what: str, where: str
 ) -> torch.nn.Module:
@@ -280,6 +286,7 @@ def _build_fast(
         reference_ops=reference_ops,
         features=str(metadata.get("features", "mobilenet")),
         context=int(metadata.get("context", 0)),
+        hourglass_channels=_hourglass_channels(metadata),
     )
     ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
     model.load_state_dict(state_dict)
@@ -347,6 +354,7 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
         checkpoint_model(metadata) != "fast"
         or metadata.get("features", "mobilenet") != model.features
         or int(metadata.get("context", 0)) != model.context
+        or _hourglass_channels(metadata) != tuple(model.hourglass_channels)
     ):
         _load_shared_into_fast(model, state_dict, f"{what} {where}")
         return
@@ -357,6 +365,20 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
     model.load_state_dict(state_dict)
 
 
+def _grown(old: torch.Tensor, new: torch.Tensor) -> torch.Tensor | None:
+    """``old`` in the leading block of a copy of ``new`` (a wider layer's initialisation), with the
+    columns of the new input channels zero for the old outputs: the old channels compute what they
+    did, and the new ones, random, start with no effect on them yet receive gradient. None when
+    ``new`` is not ``old`` widened."""
+    if old.dim() != new.dim() or any(a < b for a, b in zip(new.shape, old.shape)):
+        return None
+    grown = new.detach().clone()
+    if old.dim() >= 2:
+        grown[: old.shape[0], old.shape[1] :] = 0
+    grown[tuple(slice(0, n) for n in old.shape)] = old
+    return grown
+
+
 def _load_shared_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torch.Tensor], what: str) -> None:
     """Start a FastLTNet from another network's checkpoint: every tensor whose name and shape the
     two share is copied, the rest keeps its initialisation. From an LTNet checkpoint that is the
@@ -364,9 +386,15 @@ def _load_shared_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torc
     for ``features="mobilenet"``); from a fast checkpoint with other features, everything after
     the features (match, target, hourglass, upsampling weights); from one with other context
     levels, all but those levels (a new level's output starts at zero, so the network starts as
-    the checkpoint's)."""
+    the checkpoint's); into a wider hourglass, each narrower tensor fills the leading block
+    (:func:`_grown`), so that the network again starts as the checkpoint's."""
     own = model.state_dict()
     shared = {k: v for k, v in state_dict.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    for key, value in state_dict.items():
+        if key.startswith("hourglass.") and key in own and key not in shared:
+            grown = _grown(value, own[key])
+            if grown is not None:
+                shared[key] = grown
     if model.features == "mobilenet":
         missing = [k for k in own if k.startswith("feature.") and k not in shared]
         if missing:

@@ -101,6 +101,8 @@ class TrainConfig:
         fast_features: the fast model's feature extractor, "mobilenet" or "plain"
             (:data:`ltnet.model.fast.FEATURES`).
         fast_context: the fast model's hourglass levels below 1/16, 0, 1 or 2.
+        fast_hourglass: the fast model's hourglass channels at 1/4, 1/8, 1/16 (None:
+            :data:`ltnet.model.fast.HOURGLASS_CHANNELS`).
         warp_rounding: the LRR forward warp's rounding, "nearest" or "floor".
         reference_ops: use the plain-torch operators instead of the native kernels.
         init_imagenet: torchvision's ImageNet MobileNetV2 file to initialise the backbone.
@@ -165,6 +167,7 @@ class TrainConfig:
     model: str = "default"
     fast_features: str = "mobilenet"
     fast_context: int = 0
+    fast_hourglass: tuple[int, int, int] | None = None
     warp_rounding: str = "nearest"
     reference_ops: bool = False
     init_imagenet: str | None = None
@@ -251,6 +254,10 @@ class TrainConfig:
             raise ValueError(f"--fast-features must be 'mobilenet' or 'plain', got {self.fast_features!r}")
         if self.fast_context not in (0, 1, 2):
             raise ValueError(f"--fast-context must be 0, 1 or 2, got {self.fast_context!r}")
+        if self.fast_hourglass is not None and (
+            len(self.fast_hourglass) != 3 or not all(c > 0 for c in self.fast_hourglass)
+        ):
+            raise ValueError(f"--fast-hourglass must be 3 positive channel counts, got {self.fast_hourglass!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISION_CHOICES:
@@ -478,7 +485,7 @@ def _convert(name: str, value: Any) -> Any:
             if not isinstance(value, Mapping):
                 raise TypeError
             return dict(value)
-        if name == "crop":
+        if name in ("crop", "fast_hourglass"):
             return tuple(int(v) for v in value)
         if name == "milestones":
             return tuple(float(v) for v in value)

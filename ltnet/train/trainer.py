@@ -73,6 +73,7 @@ def build_model(config: TrainConfig) -> nn.Module:
             reference_ops=config.reference_ops,
             features=config.fast_features,
             context=config.fast_context,
+            **({"hourglass_channels": config.fast_hourglass} if config.fast_hourglass else {}),
         )
     else:
         model = LTNet(max_disp=config.max_disp, warp_rounding=config.warp_rounding, reference_ops=config.reference_ops)

@@ -319,3 +319,35 @@ def test_narrowed_weights_compute_the_wide_network_with_its_volume_zero_beyond_t
         )
     with pytest.raises(ValueError, match="cannot widen them"):
         narrow_range(narrow.state_dict(), 128)
+
+
+def test_a_wider_hourglass_starts_as_the_narrower_checkpoint_and_its_new_channels_learn(tmp_path):
+    torch.manual_seed(12)
+    narrow = FastLTNet(max_disp=64, features="plain", context=1)
+    with torch.no_grad():
+        narrow.train()(*_pair(seed=13))
+        torch.nn.init.normal_(narrow.hourglass.context_out.weight, std=0.05)
+    source = tmp_path / "narrow.pt"
+    narrow.eval().save(source)
+    wide = FastLTNet(max_disp=64, features="plain", context=1, hourglass_channels=(48, 64, 96))
+    load_weights_into(wide, source, "--init-weights")
+    left, right = _pair(height=128, width=256, seed=14)
+    with torch.no_grad():
+        torch.testing.assert_close(wide.eval()(left, right), narrow(left, right))
+    # The old channels' weights are copied, the new channels' columns zero for the old outputs,
+    # and the new channels' own filters keep their random start.
+    stem = wide.hourglass.stem[1].conv.weight
+    torch.testing.assert_close(stem[:32, :32], narrow.hourglass.stem[1].conv.weight)
+    assert stem[:32, 32:].abs().sum() == 0 and stem[32:].abs().sum() > 0
+    outputs = wide.train()(left, right)
+    sum(o.mean() for o in outputs).backward()
+    assert wide.hourglass.cost.weight.grad[:, 32:].abs().sum() > 0  # the zero columns learn
+    path = tmp_path / "wide.pt"
+    wide.eval().save(path)
+    loaded = load_model(path, max_disp=64)
+    assert loaded.hourglass_channels == (48, 64, 96) and loaded.metadata()["hourglass_channels"] == [48, 64, 96]
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(left, right), wide(left, right))
+    assert load_model(source, max_disp=64).hourglass_channels == (32, 48, 64)  # older checkpoints
+    with pytest.raises(ValueError, match="hourglass_channels must be 3 positive ints"):
+        FastLTNet(max_disp=64, hourglass_channels=(32, 48))

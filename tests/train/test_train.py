@@ -829,15 +829,17 @@ class TestFastPath:
 
 
 def test_fast_model_options_build_the_network_they_name_and_its_checkpoint_says_so(data, tmp_path):
-    """`--model fast --fast-features plain --fast-context 1`: the run trains that network, records
+    """`--model fast --fast-features plain --fast-context 1 --fast-hourglass ...`: the run trains that network, records
     the options, and its weights load back as it (features and context from the checkpoint)."""
     out = tmp_path / "fast"
     options = [*tiny(data), "--steps", "2", "--model", "fast", "--fast-features", "plain", "--fast-context", "1"]
+    options += ["--fast-hourglass", "16", "24", "32"]
     assert run_cli(["train", *options, "--out", out]) == 0
     recorded = json.loads((out / "config.json").read_text())["config"]
     assert (recorded["model"], recorded["fast_features"], recorded["fast_context"]) == ("fast", "plain", 1)
     model = load_saved(out / "last.pt")
     assert (model.model_name, model.features, model.context) == ("fast", "plain", 1)
+    assert recorded["fast_hourglass"] == [16, 24, 32] and model.hourglass_channels == (16, 24, 32)
     assert len(model.hourglass.context_down) == 1
     with pytest.raises(ValueError, match="--fast-context must be 0, 1 or 2"):
         make_config(overrides={"dataset": "synthetic", "steps": 1, "fast_context": 3})
