@@ -278,15 +278,21 @@ def test_upsampling_from_quarter_resolution_logits_is_the_full_resolution_softma
         context_upsample_from_logits(disp, logits[:, :9])
 
 
+def _plain_with_context(max_disp: int, seed: int) -> FastLTNet:
+    """A seeded plain FastLTNet with one context level that matters (its zero-started output
+    convolution made non-zero) and non-trivial BatchNorm statistics, in eval mode."""
+    torch.manual_seed(seed)
+    model = FastLTNet(max_disp=max_disp, features="plain", context=1)
+    with torch.no_grad():
+        model.train()(*_pair(seed=seed + 1))
+        torch.nn.init.normal_(model.hourglass.context_out.weight, std=0.05)
+    return model.eval()
+
+
 def test_narrowed_weights_compute_the_wide_network_with_its_volume_zero_beyond_the_range(tmp_path):
     from ltnet.model.fast import TARGET_CHANNELS, narrow_range
 
-    torch.manual_seed(8)
-    wide = FastLTNet(max_disp=128, features="plain", context=1)
-    with torch.no_grad():
-        wide.train()(*_pair(seed=9))
-        torch.nn.init.normal_(wide.hourglass.context_out.weight, std=0.05)
-    wide.eval()
+    wide = _plain_with_context(max_disp=128, seed=8)
     # By hand: the first layer's columns are 32 correlation bins, 4 x 32 target bins, 32 feature
     # channels; 64 px keeps bins 0-15 of the first five groups and every feature column.
     state = {k: v.clone() for k, v in wide.state_dict().items()}
@@ -322,13 +328,9 @@ def test_narrowed_weights_compute_the_wide_network_with_its_volume_zero_beyond_t
 
 
 def test_a_wider_hourglass_starts_as_the_narrower_checkpoint_and_its_new_channels_learn(tmp_path):
-    torch.manual_seed(12)
-    narrow = FastLTNet(max_disp=64, features="plain", context=1)
-    with torch.no_grad():
-        narrow.train()(*_pair(seed=13))
-        torch.nn.init.normal_(narrow.hourglass.context_out.weight, std=0.05)
+    narrow = _plain_with_context(max_disp=64, seed=12)
     source = tmp_path / "narrow.pt"
-    narrow.eval().save(source)
+    narrow.save(source)
     wide = FastLTNet(max_disp=64, features="plain", context=1, hourglass_channels=(48, 64, 96))
     load_weights_into(wide, source, "--init-weights")
     left, right = _pair(height=128, width=256, seed=14)
