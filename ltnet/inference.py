@@ -221,8 +221,9 @@ class StereoMatcher:
             (:class:`~ltnet.model.fast.FastLTNet`, the real-time one: ``docs/realtime.md`` has
             its time and accuracy). With ``weights=None`` it picks the packaged weights; with a
             checkpoint, None takes whichever network the checkpoint holds and a name must match
-            it. The fast network searches at most the range it was trained with (192 px for the
-            packaged weights): a larger ``max_disp * scale`` is refused. Default: None (the
+            it. The fast network searches at most the range it was trained with: of the
+            packaged fast weights (64 px and 192 px) a search runs the narrowest that covers
+            ``max_disp * scale``, and a wider one than 192 px is refused. Default: None (the
             default model when no weights are given).
         check_order: check cheaply (about 10 ms, :func:`ltnet.pair_order.check_pair_order`)
             that left and right are not swapped, and warn
