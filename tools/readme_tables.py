@@ -34,6 +34,7 @@ CHECKPOINTS = {
     "default": "checkpoints_default.json",  # bench.checkpoints ltnet/weights/ltnet_default.pt --bf16
     "default_scale": "checkpoints_default_scale1.25.json",  # the same with --scale 1.25
     "fast": "checkpoints_fast.json",  # bench.checkpoints for ltnet/weights/ltnet_fast.pt's snapshot
+    "fast_64": "checkpoints_fast_64.json",  # the same, --max-disp 64, for ltnet_fast_64.pt's snapshot
 }
 ADAPT = "adapt_default.json"  # bench.adapt --steps 10,30 with the default weights
 REALTIME = ("model_realtime_run1.json", "model_realtime_run2.json")  # bench.model --realtime --threads 2
@@ -48,6 +49,8 @@ PAIRS = (
 OAKD = "OAK-D, 12 greyscale pairs (photometric proxy)"
 SCORE = "validation score (below 1 beats SGBM)"
 SIZES = (("320x640/64", "320x640 / 64"), ("384x1248/192", "384x1248 / 192"))
+SIZES_MAX_DISP = {"320x640/64": 64, "384x1248/192": 192}
+FAST_64 = 64  # the narrow range the fast model ships weights for
 # bench.model's realtime rows, by the start of their "config".
 MODELS = (("default", "default model"), ("fast", "fast model"), ("sgbm", "StereoSGBM"))
 # Which files may hold marked tables.
@@ -144,10 +147,12 @@ def table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def results_table() -> list[str]:
-    """README: both models against StereoSGBM, accuracy per pair and time per size."""
-    default, scaled, fast = (load(CHECKPOINTS[key]) for key in ("default", "default_scale", "fast"))
+    """README: both models against StereoSGBM, accuracy per pair and time per size (the fast model
+    in two columns, one per shipped range: a search of 64 px or less runs the 64 px weights)."""
+    keys = ("default", "default_scale", "fast", "fast_64")
+    default, scaled, fast, fast64 = (load(CHECKPOINTS[key]) for key in keys)
     sgbm = default["sgbm"]
-    columns = [None, only_row(default, "default"), only_row(scaled, "default_scale"), only_row(fast, "fast")]
+    columns = [None, *(only_row(report, key) for report, key in zip((default, scaled, fast, fast64), keys))]
     rows = []
     for pair, label in PAIRS:
         rows.append([f"{label}, EPE px / bad-3 %", accuracy_cell(sgbm, pair, sgbm, bold=False)])
@@ -158,13 +163,26 @@ def results_table() -> list[str]:
     rows[-1] += [value_cell(row, "score", ".3f", sgbm) for row in columns[1:]]
     for size, label in SIZES:
         times = {model: median_range(size, model) for model, _ in MODELS}
-        rows.append([f"ms at {label}, 2 threads", times["sgbm"], times["default"], "", times["fast"]])
-    header = ["", "StereoSGBM", '`model="default"`', f"default, `scale={SCALE}`", '`model="fast"`']
-    checkpoints = [load(CHECKPOINTS[key]) for key in ("default", "fast")]
+        # bench.model's fast row is what StereoMatcher(model="fast") runs: the 64 px weights at 64 px.
+        narrow = SIZES_MAX_DISP[size] <= FAST_64
+        fast_cells = ["", times["fast"]] if narrow else [times["fast"], ""]
+        rows.append([f"ms at {label}, 2 threads", times["sgbm"], times["default"], "", *fast_cells])
+    header = [
+        "",
+        "StereoSGBM",
+        '`model="default"`',
+        f"default, `scale={SCALE}`",
+        '`model="fast"`, 192 px weights',
+        f'`model="fast"`, {FAST_64} px weights',
+    ]
+    checkpoints = [load(CHECKPOINTS[key]) for key in ("default", "fast", "fast_64")]
+    scored = ", ".join(label.split(" (")[0] for pair, label in PAIRS if f"{pair}_epe" in columns[4])
     caption = (
-        f"Accuracy: `python -m bench.checkpoints`, fp32 ({machine_names(checkpoints)}); times: `python -m "
-        f"bench.model --realtime --threads 2`, the range of {len(REALTIME)} runs' medians "
-        f"({machine_names(realtime_runs())}; {precisions(realtime_runs())}, what `auto` runs there)."
+        f"Accuracy: `python -m bench.checkpoints`, fp32 ({machine_names(checkpoints)}); the {FAST_64} px weights "
+        f"serve searches of {FAST_64} px or less and are scored on the pairs whose ground truth lies within "
+        f"that ({scored} and OAK-D). Times: `python -m bench.model --realtime --threads 2`, the range of "
+        f"{len(REALTIME)} runs' medians ({machine_names(realtime_runs())}; {precisions(realtime_runs())}, "
+        "what `auto` runs there)."
     )
     return [*table(header, rows), "", *paragraph(caption)]
 
@@ -196,12 +214,15 @@ def shipped_table() -> list[str]:
 
 def models_table() -> list[str]:
     """docs/speed.md: the two models' time per size beside StereoSGBM, and their validation score."""
-    scores = {key: only_row(load(CHECKPOINTS[key]), key)["score"] for key in ("default", "fast")}
+    scores = {key: only_row(load(CHECKPOINTS[key]), key)["score"] for key in ("default", "fast", "fast_64")}
     rows = [
         [f"{label}, 2 threads"] + [f"{median_range(size, m)} ms" for m in ("default", "fast", "sgbm")]
         for size, label in SIZES
     ]
-    rows.append([SCORE, f"{scores['default']:.3f}", f"{scores['fast']:.3f}", "1.000"])
+    narrow = only_row(load(CHECKPOINTS["fast_64"]), "fast_64")
+    pairs = sum(f"{pair}_epe" in narrow for pair, _ in PAIRS) + ("oakd" in narrow)
+    fast = f"{scores['fast']:.3f} (192 px weights), {scores['fast_64']:.3f} ({FAST_64} px weights, {pairs} pairs)"
+    rows.append([SCORE, f"{scores['default']:.3f}", fast, "1.000"])
     header = ["", '`model="default"` (LTNet as published)', '`model="fast"` (FastLTNet)', "StereoSGBM (3-way)"]
     caption = (
         f"Times: `python -m bench.model --realtime --threads 2`, the range of {len(REALTIME)} runs' medians "
