@@ -275,7 +275,8 @@ def source_model() -> LTNet:
 
 class TestWeights:
     def test_default_weights_missing_warns_and_uses_seeded_init(self, tmp_path, monkeypatch):
-        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default": tmp_path / "absent.pt")
+        absent = tmp_path / "absent.pt"
+        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default", max_disp=None: absent)
         rng_before = torch.random.get_rng_state()
         with pytest.warns(NoDefaultWeightsWarning, match="no trained default weights are shipped yet"):
             first = StereoMatcher(max_disp=MAX_DISP)
@@ -292,7 +293,7 @@ class TestWeights:
     def test_uses_packaged_default_weights_when_present(self, tmp_path, source_model, monkeypatch):
         source_model.save(tmp_path / "ltnet_default.pt")
         packaged = tmp_path / "ltnet_default.pt"
-        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default": packaged)
+        monkeypatch.setattr(ltnet.model.loading, "_default_weights", lambda model="default", max_disp=None: packaged)
         with warnings.catch_warnings():
             warnings.simplefilter("error", NoDefaultWeightsWarning)
             matcher = StereoMatcher(max_disp=MAX_DISP)
