@@ -100,7 +100,8 @@ TIMING_COLUMNS = (
     ("min_ms", "min ms", ".1f"),
     ("max_ms", "max ms", ".1f"),
 )
-FAST_PARTS = ("feature", "decode", "match", "target", "hourglass", "guide", "upsample_weights")
+# The refinement is timed when the network has one (``refine_channels``).
+FAST_PARTS = ("feature", "decode", "match", "target", "hourglass", "guide", "upsample_weights", "refine")
 
 
 def _demo_pair(height: int, width: int):
@@ -116,7 +117,8 @@ def fast_part_times(network, left, right, min_time: float) -> dict:
     """Median ms of each top-level part of a (optimised) FastLTNet forward, and the total."""
     spent: dict = {}
     handles = []
-    for name in FAST_PARTS:
+    names = [name for name in FAST_PARTS if getattr(network, name, None) is not None]
+    for name in names:
         module = getattr(network, name)
 
         def pre(_module, _inputs, name=name):
@@ -135,20 +137,20 @@ def fast_part_times(network, left, right, min_time: float) -> dict:
         with torch.inference_mode():
             for _ in range(2):
                 network(left, right)
-            totals = {name: [] for name in (*FAST_PARTS, "total")}
+            totals = {name: [] for name in (*names, "total")}
             start = time.perf_counter()
             while len(totals["total"]) < 5 or time.perf_counter() - start < min_time:
                 spent.clear()
                 t0 = time.perf_counter()
                 network(left, right)
                 totals["total"].append((time.perf_counter() - t0) * 1e3)
-                for name in FAST_PARTS:
+                for name in names:
                     totals[name].append(spent.get(name, 0.0) * 1e3)
     finally:
         for handle in handles:
             handle.remove()
     parts = {name: statistics.median(values) for name, values in totals.items()}
-    parts["operators and glue"] = parts["total"] - sum(parts[name] for name in FAST_PARTS)
+    parts["operators and glue"] = parts["total"] - sum(parts[name] for name in names)
     return parts
 
 

@@ -168,3 +168,27 @@ class TestCommand:
         args = build_parser().parse_args(["export", "--onnx", "m.onnx"])
         assert isinstance(args, argparse.Namespace) and callable(args.handler)
         assert (args.height, args.width, args.max_disp, args.opset) == (480, 640, 192, None)
+
+
+def test_fast_model_exports_and_onnxruntime_gives_its_disparities(tmp_path):
+    """`ltnet export --model fast` runs export_onnx on a FastLTNet; with the refinement (its warp is
+    two gathers and a lerp, standard ONNX ops) the graph computes what PyTorch does."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxscript")
+    ort = pytest.importorskip("onnxruntime")
+    from ltnet.model.fast import FastLTNet
+
+    torch.manual_seed(0)
+    model = FastLTNet(max_disp=64, features="plain", refine_channels=8)
+    with torch.no_grad():
+        model.train()(torch.randn(1, 3, HEIGHT, WIDTH), torch.randn(1, 3, HEIGHT, WIDTH))  # BN statistics
+        model.refine.residual.weight.normal_(std=0.3)  # a refinement that changes the disparity
+    model.eval()
+    path = export_onnx(model, tmp_path / "fast.onnx", HEIGHT, WIDTH)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    g = torch.Generator().manual_seed(1)
+    left, right = torch.randn(2, 3, HEIGHT, WIDTH, generator=g), torch.randn(2, 3, HEIGHT, WIDTH, generator=g)
+    with torch.inference_mode():
+        expected = model(left, right)
+    (out,) = session.run(list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
+    torch.testing.assert_close(torch.from_numpy(out), expected, atol=ATOL_PX, rtol=0)

@@ -169,6 +169,12 @@ def add_training_options(parser: argparse.ArgumentParser) -> None:
         help="the fast model's hourglass channels at 1/4, 1/8, 1/16 (omitted: 32 48 64)",
     )
     model.add_argument(
+        "--fast-refine",
+        type=int,
+        metavar="C",
+        help="the fast model's half-resolution refinement, C channels wide (omitted: 0, none)",
+    )
+    model.add_argument(
         "--init-imagenet",
         nargs="?",
         const=DEFAULT_IMAGENET,

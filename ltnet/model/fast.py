@@ -9,7 +9,8 @@ default model's time goes on a CPU (docs/realtime.md): the 1/16 and 1/32 backbon
 their decoder, the 3-D hourglass (replaced by a 2-D hourglass over the volume with its
 disparities as channels, as LightStereo and MobileStereoNet-2D do), the left-right refinement and
 the full-resolution StereoDRNet refinement (replaced by upsampling weights predicted at 1/4 from
-the features, the 1/2 MobileNetV2 map and the image, folded into channels by pixel-unshuffle).
+the features, the 1/2 MobileNetV2 map and the image, folded into channels by pixel-unshuffle,
+and optionally a narrow residual refinement at 1/2 resolution, :class:`HalfResolutionRefinement`).
 
 Shape letters: B batch, C channels, D disparity bins (max_disp / 4), H x W image,
 h x w = H/4 x W/4.
@@ -38,6 +39,8 @@ __all__ = [
     "StackedInputConv",
     "CONTEXT_CHANNELS",
     "HOURGLASS_CHANNELS",
+    "HalfResolutionRefinement",
+    "warp_from_right",
     "narrow_range",
     "FEATURES",
     "FAST_MODEL",
@@ -68,6 +71,9 @@ HOURGLASS_CHANNELS = (32, 48, 64)
 # face, 600 px wide, came out at disparity 0); at 1/32 and 1/64 they cost under 1 % of the FLOPs.
 CONTEXT_CHANNELS = (96, 128)
 GUIDE_CHANNELS = 32  # the upsampling-weight head
+# The half-resolution refinement (``refine_channels``): 3x3 layers at these dilations after its
+# 1x1 input layer, a receptive field of 15 half-resolution pixels (30 px of the image).
+REFINE_DILATIONS = (1, 2, 4)
 # Train-mode outputs, their loss weights and the ground truth each is compared with (see
 # ltnet.losses.LTNetLoss): the final disparity, both views' 1/4 top-k disparities x4, and
 # both views' soft-argmin over all bins x4. Top-k passes gradient to two bins only, which from a
@@ -143,6 +149,84 @@ class PlainFeatures(nn.Module):
         x2 = self.level2(image)
         x4 = self.level4(x2)
         return [x2, x4, self.level8(x4)]
+
+
+def warp_from_right(features: torch.Tensor, disp: torch.Tensor) -> torch.Tensor:
+    """Backward warp: the right view's ``features`` (B, C, h, w) sampled at x - ``disp`` (B, 1, h,
+    w; pixels of this resolution), linearly along the row, clamped to the border columns.
+
+    Two gathers along the row and one ``lerp`` instead of ``grid_sample`` (5.5 ms at 160x320 x 16
+    channels on 2 cores: a horizontal shift needs no vertical interpolation), done on the
+    features as they are stored: channels-last ones are gathered as (B, h, w, C) rows without a
+    copy, and the result keeps their layout."""
+    B, C, h, w = features.shape
+    columns = torch.arange(w, dtype=disp.dtype, device=disp.device).view(1, 1, 1, w)
+    x = (columns - disp).clamp(0, w - 1)
+    x0 = x.floor()
+    frac = (x - x0).to(features.dtype)
+    x0 = x0.long()
+    x1 = (x0 + 1).clamp(max=w - 1)
+    if features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous():
+        rows = features.permute(0, 2, 3, 1)  # (B, h, w, C), contiguous
+        index0, index1 = (i.permute(0, 2, 3, 1).expand(B, h, w, C) for i in (x0, x1))
+        warped = torch.lerp(rows.gather(2, index0), rows.gather(2, index1), frac.permute(0, 2, 3, 1))
+        return warped.permute(0, 3, 1, 2)
+    features = features.contiguous()
+    warped = torch.lerp(features.gather(3, x0.expand(B, C, h, w)), features.gather(3, x1.expand(B, C, h, w)), frac)
+    return warped
+
+
+class HalfResolutionRefinement(nn.Module):
+    """A residual on the upsampled disparity, computed at 1/2 resolution from the left view's
+    1/2 feature map and the right one's warped by the disparity; the residual is upsampled
+    bilinearly and added.
+
+    The fast model's upsampled disparity was right within 1 px for only 53-61 % of the interior
+    pixels of Motorcycle and Teddy (the default model: 76-88 %; docs/realtime.md): errors of
+    1-3 px, what a check of the match at a finer scale corrects. At 1/2 resolution it costs a
+    quarter of a full-resolution one: alone, at 320x640 on 2 AVX2 cores, 6.2 ms 8 channels wide,
+    17.5 ms 16 wide (the warp of 16 channels alone 4.3 ms). The output convolution starts at
+    zero, so a network gaining the refinement (``--init-weights`` a checkpoint without it)
+    starts with the checkpoint's disparities.
+
+    Args:
+        feature_channels: C of each view's 1/2 map.
+        channels: the refinement's width.
+    """
+
+    def __init__(self, feature_channels: int, channels: int) -> None:
+        super().__init__()
+        # A 1x1 BasicConv over (left, warped right); run as its two halves (:meth:`_stem`).
+        self.stem = BasicConv(2 * feature_channels, channels, 1)
+        self.layers = nn.Sequential(
+            *(BasicConv(channels, channels, 3, 1, dilation, dilation=dilation) for dilation in REFINE_DILATIONS)
+        )
+        self.residual = nn.Conv2d(channels, 1, 3, 1, 1)
+        nn.init.zeros_(self.residual.weight)
+        nn.init.zeros_(self.residual.bias)
+
+    def _stem(self, left: torch.Tensor, right: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+        """The stem over (left, right warped by ``half``). The warp is linear and the same for
+        every channel, so it commutes with the 1x1 convolution: the right view is projected to
+        the stem's channels first and the projection warped (fewer channels to gather when the
+        stem is narrower than the features)."""
+        # The convolution itself, also inside optimize_for_inference's FusedConv (BatchNorm folded).
+        conv = getattr(self.stem.conv, "conv", self.stem.conv)
+        weight = conv.weight
+        channels = left.shape[1]
+        projected = F.conv2d(right.to(weight.dtype), weight[:, channels:])
+        out = F.conv2d(left.to(weight.dtype), weight[:, :channels], conv.bias)
+        out = out + warp_from_right(projected, half.to(weight.dtype))
+        return leaky_relu(self.stem.bn(out))
+
+    def forward(self, disp: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """disp (B, 1, H, W) pixels, left / right (B, C, H/2, W/2) -> refined (B, 1, H, W) pixels, >= 0."""
+        # The refinement corrects the disparity it is given; its own gradient does not reach
+        # that disparity through the warp, which the 1/4 losses train.
+        half = F.avg_pool2d(disp.detach(), 2) / 2
+        x = self.layers(self._stem(left, right, half))
+        residual = F.interpolate(self.residual(x), size=disp.shape[-2:], mode="bilinear", align_corners=False)
+        return (disp + 2 * residual.to(disp.dtype)).clamp_min(0)
 
 
 class VolumeHourglass(nn.Module):
@@ -229,6 +313,8 @@ class FastLTNet(OperatorChoice, nn.Module):
             field for near textureless surfaces. Default: 0.
         hourglass_channels: the hourglass's channels at 1/4, 1/8, 1/16. Default:
             :data:`HOURGLASS_CHANNELS`.
+        refine_channels: width of the :class:`HalfResolutionRefinement` after the upsampling,
+            0 for none. Default: 0.
 
     Eval-mode ``forward`` returns the (B, 1, H, W) disparity; :meth:`forward_views` adds the
     1/4 disparities of both views and the peak mass (the same keys as :class:`LTNet`'s, so
@@ -255,6 +341,7 @@ class FastLTNet(OperatorChoice, nn.Module):
         features: str = FEATURES[0],
         context: int = 0,
         hourglass_channels: tuple[int, int, int] = HOURGLASS_CHANNELS,
+        refine_channels: int = 0,
     ) -> None:
         super().__init__()
         if not isinstance(max_disp, int) or max_disp < DISP_MULTIPLE or max_disp % DISP_MULTIPLE:
@@ -270,8 +357,11 @@ class FastLTNet(OperatorChoice, nn.Module):
             raise ValueError(
                 f"FastLTNet: hourglass_channels must be 3 positive ints (1/4, 1/8, 1/16), got {hourglass_channels!r}"
             )
+        if not isinstance(refine_channels, int) or isinstance(refine_channels, bool) or refine_channels < 0:
+            raise ValueError(f"FastLTNet: refine_channels must be an int >= 0, got {refine_channels!r}")
         self.max_disp = max_disp
         self.features = features
+        self.refine_channels = refine_channels
         self.context = context
         self.hourglass_channels = hourglass_channels
         self.reference_ops = reference_ops
@@ -293,6 +383,7 @@ class FastLTNet(OperatorChoice, nn.Module):
         guide_in = FEATURE_CHANNELS_4 + 4 * c2 + COST_SCALE * COST_SCALE * 3 + 1
         self.guide = nn.Sequential(StackedInputConv(guide_in, GUIDE_CHANNELS), _conv(GUIDE_CHANNELS, GUIDE_CHANNELS))
         self.upsample_weights = nn.Conv2d(GUIDE_CHANNELS, NEIGHBOURS * COST_SCALE * COST_SCALE, 1)
+        self.refine = HalfResolutionRefinement(c2, refine_channels) if refine_channels else None
 
     # -- configuration -------------------------------------------------------------------------
 
@@ -338,14 +429,17 @@ class FastLTNet(OperatorChoice, nn.Module):
     def _run(self, left: torch.Tensor, right: torch.Tensor, right_view: bool) -> dict[str, torch.Tensor]:
         check_pair("FastLTNet", left, right, self.max_disp)
         feature_left, x2_left = self._features(left)
-        feature_right, _ = self._features(right)
+        feature_right, x2_right = self._features(right)
         corr_left, corr_right = self.ops.correlation_volumes(
             self.match(feature_left), self.match(feature_right), self.num_bins
         )
         cost_left = self._cost(corr_left, self.target(feature_right), "left", feature_left)
         disp_left = self._regress(cost_left)
+        disp = self._upsample(disp_left, feature_left, x2_left, left)
+        if self.refine is not None:
+            disp = self.refine(disp, x2_left, x2_right)
         out = {
-            "disp": self._upsample(disp_left, feature_left, x2_left, left),
+            "disp": disp,
             "disp_left": disp_left,
             "cost_left": cost_left,
         }
@@ -403,6 +497,7 @@ class FastLTNet(OperatorChoice, nn.Module):
             "features": self.features,
             "context": self.context,
             "hourglass_channels": list(self.hourglass_channels),
+            "refine_channels": self.refine_channels,
             "ltnet_version": __version__,
         }
 

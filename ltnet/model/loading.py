@@ -287,6 +287,7 @@ def _build_fast(
         features=str(metadata.get("features", "mobilenet")),
         context=int(metadata.get("context", 0)),
         hourglass_channels=_hourglass_channels(metadata),
+        refine_channels=int(metadata.get("refine_channels", 0)),
     )
     ckpt.check_state_dict_keys(model.state_dict(), state_dict, f"{what} ({where})")
     model.load_state_dict(state_dict)
@@ -355,6 +356,7 @@ def load_weights_into(model: torch.nn.Module, weights: str | os.PathLike | Mappi
         or metadata.get("features", "mobilenet") != model.features
         or int(metadata.get("context", 0)) != model.context
         or _hourglass_channels(metadata) != tuple(model.hourglass_channels)
+        or int(metadata.get("refine_channels", 0)) != model.refine_channels
     ):
         _load_shared_into_fast(model, state_dict, f"{what} {where}")
         return
@@ -386,7 +388,8 @@ def _load_shared_into_fast(model: torch.nn.Module, state_dict: Mapping[str, torc
     for ``features="mobilenet"``); from a fast checkpoint with other features, everything after
     the features (match, target, hourglass, upsampling weights); from one with other context
     levels, all but those levels (a new level's output starts at zero, so the network starts as
-    the checkpoint's); into a wider hourglass, each narrower tensor fills the leading block
+    the checkpoint's); with or without the refinement, all but it (its residual starts at zero
+    too); into a wider hourglass, each narrower tensor fills the leading block
     (:func:`_grown`), so that the network again starts as the checkpoint's."""
     own = model.state_dict()
     shared = {k: v for k, v in state_dict.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}

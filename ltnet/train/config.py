@@ -103,6 +103,7 @@ class TrainConfig:
         fast_context: the fast model's hourglass levels below 1/16, 0, 1 or 2.
         fast_hourglass: the fast model's hourglass channels at 1/4, 1/8, 1/16 (None:
             :data:`ltnet.model.fast.HOURGLASS_CHANNELS`).
+        fast_refine: the fast model's half-resolution refinement width, 0 for none.
         warp_rounding: the LRR forward warp's rounding, "nearest" or "floor".
         reference_ops: use the plain-torch operators instead of the native kernels.
         init_imagenet: torchvision's ImageNet MobileNetV2 file to initialise the backbone.
@@ -168,6 +169,7 @@ class TrainConfig:
     fast_features: str = "mobilenet"
     fast_context: int = 0
     fast_hourglass: tuple[int, int, int] | None = None
+    fast_refine: int = 0
     warp_rounding: str = "nearest"
     reference_ops: bool = False
     init_imagenet: str | None = None
@@ -258,6 +260,8 @@ class TrainConfig:
             len(self.fast_hourglass) != 3 or not all(c > 0 for c in self.fast_hourglass)
         ):
             raise ValueError(f"--fast-hourglass must be 3 positive channel counts, got {self.fast_hourglass!r}")
+        if self.fast_refine < 0:
+            raise ValueError(f"--fast-refine must be 0 (none) or a positive channel count, got {self.fast_refine!r}")
         if self.device not in DEVICES:
             raise ValueError(f"--device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in PRECISION_CHOICES:
@@ -432,6 +436,7 @@ _INT = {
     "synthetic_length",
     "max_disp",
     "fast_context",
+    "fast_refine",
     "steps",
     "epochs",
     "batch_size",

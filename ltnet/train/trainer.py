@@ -73,6 +73,7 @@ def build_model(config: TrainConfig) -> nn.Module:
             reference_ops=config.reference_ops,
             features=config.fast_features,
             context=config.fast_context,
+            refine_channels=config.fast_refine,
             **({"hourglass_channels": config.fast_hourglass} if config.fast_hourglass else {}),
         )
     else:

@@ -13,7 +13,7 @@ from ltnet.inference import StereoMatcher
 from ltnet.losses import LTNetLoss
 from ltnet.model import LTNet, load_model
 from ltnet.model.backbone import MobileNetV2Backbone
-from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet, StackedInputConv
+from ltnet.model.fast import FAST_OUTPUT_NAMES, FastLTNet, StackedInputConv, warp_from_right
 from ltnet.model.layers import BasicConv
 from ltnet.model.loading import load_weights_into
 from ltnet.model.optimize import optimize_for_inference
@@ -353,3 +353,66 @@ def test_a_wider_hourglass_starts_as_the_narrower_checkpoint_and_its_new_channel
     assert load_model(source, max_disp=64).hourglass_channels == (32, 48, 64)  # older checkpoints
     with pytest.raises(ValueError, match="hourglass_channels must be 3 positive ints"):
         FastLTNet(max_disp=64, hourglass_channels=(32, 48))
+
+
+def test_warp_from_right_is_grid_sample_along_the_row_with_border_columns():
+    g = torch.Generator().manual_seed(21)
+    features = torch.randn(2, 5, 6, 17, generator=g)
+    # Integer, fractional, beyond the left border and beyond the right one (negative disparity).
+    disp = torch.rand(2, 1, 6, 17, generator=g) * 8
+    disp[0, 0, 0] = 3.0
+    disp[0, 0, 1] = 30.0
+    disp[1, 0, 2] = -4.5
+    warped = warp_from_right(features, disp)
+    h, w = features.shape[-2:]
+    x = (torch.arange(w).view(1, 1, w) - disp[:, 0]).clamp(0, w - 1)
+    y = torch.arange(h, dtype=torch.float32).view(1, h, 1).expand_as(x)
+    grid = torch.stack((2 * x / (w - 1) - 1, 2 * y / (h - 1) - 1), dim=-1)
+    expected = torch.nn.functional.grid_sample(features, grid, mode="bilinear", align_corners=True)
+    torch.testing.assert_close(warped, expected)
+    # By hand: an integer disparity of 3 reads column x - 3, the first three read column 0.
+    torch.testing.assert_close(warped[0, :, 0, 3:], features[0, :, 0, :-3])
+    torch.testing.assert_close(warped[0, :, 0, :3], features[0, :, 0, :1].expand(5, 3))
+    torch.testing.assert_close(warped[0, :, 1], features[0, :, 1, :1].expand(5, w))
+    # The same on channels-last features.
+    torch.testing.assert_close(warp_from_right(features.contiguous(memory_format=torch.channels_last), disp), expected)
+
+
+def test_refinement_starts_as_the_checkpoint_without_it_then_learns(tmp_path):
+    plain = _plain_with_context(max_disp=64, seed=12)
+    source = tmp_path / "unrefined.pt"
+    plain.save(source)
+    torch.manual_seed(3)
+    refined = FastLTNet(max_disp=64, features="plain", context=1, refine_channels=8)
+    load_weights_into(refined, source, "--init-weights")
+    left, right = _pair(height=128, width=256, seed=16)
+    with torch.no_grad():
+        # The residual convolution starts at zero: the same disparities as the source.
+        torch.testing.assert_close(refined.eval()(left, right), plain(left, right))
+    # Its stem projects the right view and then warps the projection: the same as the 1x1
+    # BasicConv over the left view and the warped right one (the warp commutes with it).
+    g = torch.Generator().manual_seed(17)
+    x2_left, x2_right = torch.randn(1, 16, 32, 64, generator=g), torch.randn(1, 16, 32, 64, generator=g)
+    half = torch.rand(1, 1, 32, 64, generator=g) * 6
+    with torch.no_grad():
+        expected = refined.refine.stem(torch.cat((x2_left, warp_from_right(x2_right, half)), dim=1))
+        torch.testing.assert_close(refined.refine._stem(x2_left, x2_right, half), expected)
+    outputs = refined.train()(left, right)
+    outputs[0].mean().backward()
+    assert refined.refine.residual.weight.grad.abs().sum() > 0
+    # Once the residual is not zero, the refinement changes the disparity, and never below 0.
+    with torch.no_grad():
+        refined.refine.residual.weight.normal_(std=0.5)
+        out = refined.eval()(left, right)
+    assert (out - plain(left, right)).abs().max() > 0.1 and out.min() >= 0
+    path = tmp_path / "refined.pt"
+    refined.save(path)
+    loaded = load_model(path, max_disp=64)
+    assert loaded.refine_channels == 8 and loaded.metadata()["refine_channels"] == 8
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(left, right), out)
+        torch.testing.assert_close(optimize_for_inference(loaded)(left, right), out, atol=1e-3, rtol=1e-4)
+    assert load_model(source, max_disp=64).refine is None  # checkpoints from before the option
+    for bad in (-1, True, 2.0):
+        with pytest.raises(ValueError, match="refine_channels must be an int >= 0"):
+            FastLTNet(max_disp=64, refine_channels=bad)

@@ -829,11 +829,12 @@ class TestFastPath:
 
 
 def test_fast_model_options_build_the_network_they_name_and_its_checkpoint_says_so(data, tmp_path):
-    """`--model fast --fast-features plain --fast-context 1 --fast-hourglass ...`: the run trains that network, records
-    the options, and its weights load back as it (features and context from the checkpoint)."""
+    """`--model fast --fast-features plain --fast-context 1 --fast-hourglass ... --fast-refine 8`: the run
+    trains that network, records the options, and its weights load back as it (features, context,
+    hourglass and refinement from the checkpoint)."""
     out = tmp_path / "fast"
     options = [*tiny(data), "--steps", "2", "--model", "fast", "--fast-features", "plain", "--fast-context", "1"]
-    options += ["--fast-hourglass", "16", "24", "32"]
+    options += ["--fast-hourglass", "16", "24", "32", "--fast-refine", "8"]
     assert run_cli(["train", *options, "--out", out]) == 0
     recorded = json.loads((out / "config.json").read_text())["config"]
     assert (recorded["model"], recorded["fast_features"], recorded["fast_context"]) == ("fast", "plain", 1)
@@ -841,5 +842,8 @@ def test_fast_model_options_build_the_network_they_name_and_its_checkpoint_says_
     assert (model.model_name, model.features, model.context) == ("fast", "plain", 1)
     assert recorded["fast_hourglass"] == [16, 24, 32] and model.hourglass_channels == (16, 24, 32)
     assert len(model.hourglass.context_down) == 1
+    assert recorded["fast_refine"] == 8 and model.refine_channels == 8 and model.refine is not None
+    with pytest.raises(ValueError, match="--fast-refine must be 0"):
+        make_config(overrides={"dataset": "synthetic", "steps": 1, "fast_refine": -2})
     with pytest.raises(ValueError, match="--fast-context must be 0, 1 or 2"):
         make_config(overrides={"dataset": "synthetic", "steps": 1, "fast_context": 3})
